@@ -1,0 +1,27 @@
+"""Shared CLI plumbing: stderr console for logs and progress, stdout for results."""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+out = Console(width=None if __import__("sys").stdout.isatty() else 140)
+err = Console(stderr=True)
+
+
+@contextmanager
+def progress_bar():
+    """A rich progress bar on stderr; yields ``update(stage, done, total)``."""
+    columns = (TextColumn("{task.description:<22}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+               TimeElapsedColumn(), TimeRemainingColumn())
+    with Progress(*columns, console=err, transient=False) as bar:
+        tasks: dict[str, int] = {}
+
+        def update(stage: str, done: int, total: int) -> None:
+            if stage not in tasks:
+                tasks[stage] = bar.add_task(stage, total=total)
+            bar.update(tasks[stage], completed=done, total=total)
+
+        yield update

@@ -1,0 +1,26 @@
+"""Entry point of the ``armfleet`` console script."""
+
+from __future__ import annotations
+
+import sys
+
+import tyro
+
+from armfleet.cli.generate import Generate
+from armfleet.errors import ArmfleetError
+
+COMMANDS = {"generate": Generate}
+
+
+def main(argv: list[str] | None = None) -> int:
+    command = tyro.extras.subcommand_cli_from_dict(COMMANDS, args=argv, prog="armfleet")
+    try:
+        command.run()
+    except ArmfleetError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,105 @@
+"""Generate the reaching-trajectory dataset: fleet -> shared targets -> IK -> trajectories -> checks."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import jax
+import numpy as np
+
+import armfleet
+from armfleet.data.dataset import FORMAT, FORMAT_VERSION, Dataset
+from armfleet.data.targets import TargetConfig, sample_targets
+from armfleet.errors import ConfigError
+from armfleet.planning.collision import OK, REASONS
+from armfleet.planning.planner import PLANNERS, plan_fleet
+from armfleet.planning.rrt import RRTConfig
+from armfleet.planning.trajectory import TrajectoryConfig
+from armfleet.robots.ik import IKConfig, solve_ik
+from armfleet.robots.platforms import PLATFORMS, check_platform, make_fleet
+
+
+@dataclasses.dataclass(frozen=True)
+class GenerateConfig:
+    """One dataset. The paper's: 4 platforms x 100 variants, 200 shared targets."""
+
+    platforms: tuple[str, ...] = PLATFORMS
+    per_platform: int = 100
+    scale_range: tuple[float, float] = (0.8, 1.2)
+    seed: int = 0
+    planner: str = "auto"
+    targets: TargetConfig = TargetConfig()
+    ik: IKConfig = IKConfig()
+    trajectory: TrajectoryConfig = TrajectoryConfig()
+    rrt: RRTConfig = RRTConfig()
+
+    def __post_init__(self):
+        if not self.platforms:
+            raise ConfigError("no platforms given: name at least one of " + ", ".join(PLATFORMS))
+        for p in self.platforms:
+            check_platform(p)
+        if self.planner not in PLANNERS:
+            raise ConfigError(f"unknown planner {self.planner!r}: choose one of {', '.join(PLANNERS)}")
+
+
+def to_jsonable(obj):
+    """A (nested) dataclass config as plain JSON values."""
+    if dataclasses.is_dataclass(obj):
+        return {f.name: to_jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, (tuple, list)):
+        return [to_jsonable(v) for v in obj]
+    return obj
+
+
+def generate(cfg: GenerateConfig, *, progress: Callable[[str, int, int], None] | None = None) -> Dataset:
+    """Build the dataset of ``cfg``. ``progress(stage, done, total)`` reports the planning stage."""
+    key = jax.random.PRNGKey(cfg.seed)
+    robots = make_fleet(cfg.platforms, cfg.per_platform, cfg.seed, scale_range=cfg.scale_range)
+    targets = sample_targets(cfg.targets, key=jax.random.fold_in(key, 1))
+    if progress:
+        progress("inverse kinematics", 0, len(robots))
+    goals, ik_error = solve_ik(robots, targets, key=jax.random.fold_in(key, 2), cfg=cfg.ik)
+    ik_ok = ik_error <= cfg.ik.tolerance
+    if progress:
+        progress("inverse kinematics", len(robots), len(robots))
+    trajectories, reason, planner = plan_fleet(
+        robots, goals, ik_ok, planner=cfg.planner, traj=cfg.trajectory, rrt=cfg.rrt,
+        progress=(lambda done: progress("trajectories", done, len(robots))) if progress else None,
+    )
+    end_positions = np.stack([r.fk(trajectories[i, :, -1]) for i, r in enumerate(robots)])
+    end_error = np.linalg.norm(end_positions - targets[None], axis=-1)
+    valid = (reason == OK) & (end_error <= cfg.ik.tolerance)
+    manifest = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "armfleet_version": armfleet.__version__,
+        "seed": cfg.seed,
+        "config": to_jsonable(cfg),
+        "reasons": list(REASONS),
+        "planners": {"-1": "none", "0": "straight", "1": "rrt"},
+        "robots": [r.name for r in robots],
+    }
+    return Dataset(robots=robots, targets=targets, trajectories=trajectories, end_positions=end_positions,
+                   valid=valid, reason=reason, planner=planner, ik_error=ik_error, manifest=manifest)
+
+
+def summarize(ds: Dataset) -> list[dict]:
+    """Per platform: robots, IK success, planner use, valid and dropped trajectories, reasons of the drops."""
+    rows = []
+    platforms = [r.platform for r in ds.robots]
+    for p in dict.fromkeys(platforms):
+        sel = np.array([q == p for q in platforms])
+        reason, planner = ds.reason[sel], ds.planner[sel]
+        drops = {REASONS[c]: int((reason == c).sum()) for c in np.unique(reason) if c != OK}
+        rows.append({
+            "platform": p,
+            "robots": int(sel.sum()),
+            "ik_success": float((ds.ik_error[sel] <= 1e-3).mean()),
+            "straight": int(((planner == 0) & (reason == OK)).sum()),
+            "rrt": int(((planner == 1) & (reason == OK)).sum()),
+            "valid": int(ds.valid[sel].sum()),
+            "dropped": int((~ds.valid[sel]).sum()),
+            "drop_reasons": drops,
+        })
+    return rows

@@ -1,0 +1,87 @@
+"""Trajectories for a whole fleet: the straight joint-space motion where it is valid, RRTConnect where not."""
+
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from armfleet.errors import ConfigError, PlanningError
+from armfleet.planning.collision import IK_FAILED, OBSTACLE, OK, PLANNING_FAILED, SELF, TABLE, collision_model
+from armfleet.planning.collision import posture_reasons, stack_models
+from armfleet.planning.rrt import RRTConfig, plan_rrt
+from armfleet.planning.trajectory import TrajectoryConfig, check_path, commands, straight_commands
+from armfleet.robots.ik import stack_params
+from armfleet.robots.kinematics import KinParams, chain_frames
+
+PLANNERS = ("auto", "straight", "rrt")
+#: planner codes stored per trajectory
+STRAIGHT, RRT, NONE = 0, 1, -1
+CHUNK = 16  # robots per jitted call of the straight-line check
+
+
+@partial(jax.jit, static_argnames=("cfg", "boxes"))
+def _straight_chunk(params, model, lower, upper, velocity, home, goals, cfg, boxes):
+    """Straight motions home -> goals for a chunk of robots: commands (C, N, steps, 7), reasons of the motion
+    and of the goal posture alone (C, N)."""
+
+    def one(p, m, lo, hi, vel, h, goal):
+        waypoints = jnp.stack([h, goal])
+        at_goal = posture_reasons(chain_frames(p, goal, jnp).points, m, boxes, jnp)
+        return commands(waypoints, cfg, jnp), check_path(waypoints, p, m, lo, hi, vel, cfg, boxes, jnp), at_goal
+
+    per_goal = jax.vmap(one, in_axes=(None, None, None, None, None, None, 0))
+    return jax.vmap(per_goal)(params, model, lower, upper, velocity, home, goals)
+
+
+def plan_fleet(robots, goals, ik_ok, *, planner: str = "auto", traj: TrajectoryConfig = TrajectoryConfig(),
+               rrt: RRTConfig = RRTConfig(), boxes=(), progress=None):
+    """Trajectories from each robot's home to its IK goals.
+
+    goals (R, N, 7) goal postures; ik_ok (R, N) whether IK reached the target. Returns trajectories
+    (R, N, steps, 7) float64, reason codes (R, N) int8 (see ``collision.REASONS``) and the planner used
+    (R, N) int8 (0 straight, 1 RRT, -1 none). ``progress(n_robots_done)`` is called as chunks finish.
+    """
+    if planner not in PLANNERS:
+        raise ConfigError(f"unknown planner {planner!r}: choose one of {', '.join(PLANNERS)}")
+    boxes = tuple(boxes)
+    n_r, n_t = goals.shape[:2]
+    traj_out = np.zeros((n_r, n_t, traj.steps, 7))
+    reason = np.full((n_r, n_t), IK_FAILED, dtype=np.int8)
+    used = np.full((n_r, n_t), NONE, dtype=np.int8)
+    goal_ok = np.zeros((n_r, n_t), dtype=bool)
+    params = stack_params(robots)
+    models = stack_models([collision_model(r) for r in robots])
+    limits = [np.stack([getattr(r, f) for r in robots]) for f in ("lower", "upper", "velocity", "home")]
+    for start in range(0, n_r, CHUNK):
+        idx = np.arange(start, start + CHUNK) % n_r  # fixed chunk shape: wrap around instead of padding
+        take = lambda a: jnp.asarray(a[idx], jnp.float32)  # noqa: E731
+        cmd, code, goal_code = _straight_chunk(
+            KinParams(*(take(f) for f in params)), type(models)(*(jnp.asarray(f[idx]) for f in models)),
+            *(take(a) for a in limits), take(goals), traj, boxes,
+        )
+        keep = slice(0, min(CHUNK, n_r - start))
+        traj_out[start:start + CHUNK] = np.asarray(cmd, dtype=np.float64)[keep]
+        reason[start:start + CHUNK] = np.asarray(code)[keep]
+        goal_ok[start:start + CHUNK] = np.asarray(goal_code)[keep] == OK
+        used[start:start + CHUNK] = STRAIGHT
+        if progress is not None:
+            progress(min(start + CHUNK, n_r))
+    # the float32 commands are re-derived in float64 so the last command is the IK goal exactly
+    traj_out[:] = straight_commands(limits[3][:, None, :], goals, traj)
+    collided = np.isin(reason, (TABLE, SELF, OBSTACLE))
+    # a goal posture that itself collides cannot be planned to: it keeps its collision reason
+    todo = np.argwhere(ik_ok & goal_ok & (collided if planner == "auto" else (planner == "rrt")))
+    for r, n in todo:
+        try:
+            path = plan_rrt(robots[r], robots[r].home, goals[r, n], boxes=boxes, traj=traj, cfg=rrt)
+        except PlanningError:
+            reason[r, n], used[r, n] = PLANNING_FAILED, RRT
+            continue
+        traj_out[r, n] = commands(path, traj)
+        reason[r, n], used[r, n] = OK, RRT
+    reason[~ik_ok] = IK_FAILED
+    used[~ik_ok] = NONE
+    return traj_out, reason, used

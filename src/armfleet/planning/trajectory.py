@@ -1,0 +1,79 @@
+"""Time-parameterised joint paths: minimum-jerk timing along a piecewise-linear path, and their dense check.
+
+A path is M >= 2 joint waypoints from home to the goal. With L(s) its arc length (Euclidean, joint space)
+normalised to [0, 1] and the minimum-jerk profile ``sigma(t) = 10 t^3 - 15 t^4 + 6 t^5`` (zero velocity and
+acceleration at both ends), the posture at normalised time t in [0, 1] is the point of the path at arc fraction
+sigma(t). The trajectory is the 14 commands at t_k = k / 14, k = 1..14: the last one is the goal. The dense check
+samples the same curve ``dense`` times per command interval, so what is checked is the motion a position
+controller interpolating between commands executes, not only the 14 commands.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from armfleet.errors import ConfigError
+from armfleet.planning.collision import JOINT_LIMITS, OK, VELOCITY_LIMIT, posture_reasons
+from armfleet.robots.kinematics import chain_frames
+
+
+@dataclasses.dataclass(frozen=True)
+class TrajectoryConfig:
+    """steps: commands per trajectory (the paper: 14); duration (s) of the motion; dense: check samples per step."""
+
+    steps: int = 14
+    duration: float = 5.0
+    dense: int = 8
+
+    def __post_init__(self):
+        if self.steps < 2 or self.duration <= 0 or self.dense < 1:
+            raise ConfigError(f"invalid trajectory config {self}: steps >= 2, duration > 0, dense >= 1")
+
+    def command_times(self) -> np.ndarray:
+        return np.arange(1, self.steps + 1) / self.steps
+
+    def dense_times(self) -> np.ndarray:
+        return np.linspace(0.0, 1.0, self.steps * self.dense + 1)
+
+
+def min_jerk(t, xp=np):
+    return t**3 * (10.0 - 15.0 * t + 6.0 * t * t)
+
+
+def sample_path(waypoints, t, xp=np):
+    """Postures (K, 7) at normalised times t (K,) on the path ``waypoints`` (M, 7) (module docstring)."""
+    seg = xp.sqrt(xp.sum(xp.diff(waypoints, axis=0) ** 2, axis=-1))
+    cum = xp.concatenate([xp.zeros(1, dtype=seg.dtype), xp.cumsum(seg)])
+    total = cum[-1]
+    frac = cum / xp.where(total > 0, total, 1.0)
+    frac = xp.where(total > 0, frac, xp.linspace(0.0, 1.0, waypoints.shape[0]))
+    s = min_jerk(xp.asarray(t, dtype=waypoints.dtype), xp)
+    return xp.stack([xp.interp(s, frac, waypoints[:, j]) for j in range(waypoints.shape[1])], axis=-1)
+
+
+def check_path(waypoints, params, model, lower, upper, velocity, cfg: TrajectoryConfig, boxes=(), xp=np):
+    """Reason code of the motion along ``waypoints`` (M, 7): limits, speed, then collisions on dense samples."""
+    dense = sample_path(waypoints, cfg.dense_times(), xp)
+    tol = 1e-6
+    limits = xp.any((dense < lower - tol) | (dense > upper + tol))
+    dt = cfg.duration / (dense.shape[0] - 1)
+    speed = xp.max(xp.abs(xp.diff(dense, axis=0)) / dt / velocity)
+    codes = posture_reasons(chain_frames(params, dense, xp).points, model, boxes, xp)
+    first = codes[xp.argmax(codes != OK)]
+    return xp.where(limits, JOINT_LIMITS, xp.where(speed > 1.0, VELOCITY_LIMIT, first))
+
+
+def straight_commands(start, goal, cfg: TrajectoryConfig) -> np.ndarray:
+    """:func:`commands` of the two-waypoint paths ``start -> goal`` (..., 7), vectorised: (..., steps, 7)."""
+    s = min_jerk(cfg.command_times())[:, None]
+    return start[..., None, :] + s * (goal - start)[..., None, :]
+
+
+def commands(waypoints, cfg: TrajectoryConfig, xp=np):
+    """The ``cfg.steps`` joint-position commands (steps, 7) along ``waypoints``."""
+    return sample_path(waypoints, cfg.command_times(), xp)
+
+
+__all__ = ["TrajectoryConfig", "check_path", "commands", "min_jerk", "sample_path", "straight_commands"]

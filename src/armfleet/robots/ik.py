@@ -1,0 +1,136 @@
+"""Batched damped-least-squares inverse kinematics for position targets, in JAX.
+
+One iteration, with e = x* - p(q) the position error and J the positional Jacobian (3 x 7):
+
+    J+   = J^T (J J^T + lambda^2 I)^-1                      (damped pseudo-inverse)
+    dq   = J+ e + (I - J+ J) k (q_home - q)                 (task step + null-space pull to home)
+    q   <- clip(q + clip_norm(dq, max_step), lower, upper)  (hard joint limits)
+
+The null-space gain k is annealed to zero over the iterations so the last ones only reduce the task error. The
+pull to the home posture makes the same target give similar postures on similar robots, which keeps the
+trajectories of a fleet consistent. Failures (error above tolerance) are retried from random starts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import zlib
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from armfleet.errors import ConfigError
+from armfleet.robots.kinematics import KinParams, chain_frames, jacobian_from_frames
+
+
+@dataclasses.dataclass(frozen=True)
+class IKConfig:
+    """Settings of :func:`solve_ik`. tolerance in metres; damping in metres; max_step in radians."""
+
+    iterations: int = 150
+    damping: float = 0.03
+    null_gain: float = 0.2
+    max_step: float = 0.25
+    tolerance: float = 1e-3
+    restarts: int = 6
+
+    def __post_init__(self):
+        if self.iterations < 1 or self.restarts < 0 or not (self.tolerance > 0 and self.damping > 0):
+            raise ConfigError(f"invalid IK config {self}: iterations >= 1, restarts >= 0, positive tolerances")
+
+
+def _ik_one(params: KinParams, target, q0, home, lower, upper, cfg: IKConfig):
+    eye3 = jnp.eye(3, dtype=q0.dtype)
+    eye7 = jnp.eye(7, dtype=q0.dtype)
+
+    def body(i, q):
+        frames = chain_frames(params, q, jnp)
+        err = target - frames.points[-1]
+        jac = jacobian_from_frames(frames, jnp)
+        jpinv = jac.T @ jnp.linalg.solve(jac @ jac.T + cfg.damping**2 * eye3, eye3)
+        gain = cfg.null_gain * jnp.maximum(0.0, 1.0 - i / (0.7 * cfg.iterations))
+        dq = jpinv @ err + (eye7 - jpinv @ jac) @ (gain * (home - q))
+        norm = jnp.linalg.norm(dq)
+        dq = dq * jnp.minimum(1.0, cfg.max_step / (norm + 1e-12))
+        return jnp.clip(q + dq, lower, upper)
+
+    q = jax.lax.fori_loop(0, cfg.iterations, body, q0)
+    return q, jnp.linalg.norm(target - chain_frames(params, q, jnp).points[-1])
+
+
+@partial(jax.jit, static_argnames="cfg")
+def _ik_batch(params, targets, q0, home, lower, upper, cfg: IKConfig):
+    """Every argument has a leading batch axis B (params gathered per item) -> q (B, 7), err (B,)."""
+    return jax.vmap(_ik_one, in_axes=(0, 0, 0, 0, 0, 0, None))(params, targets, q0, home, lower, upper, cfg)
+
+
+def robot_id(robot) -> int:
+    """A stable 31-bit id of a robot (from its name) for ``fold_in``: per-robot randomness."""
+    return zlib.crc32(robot.name.encode()) & 0x7FFFFFFF
+
+
+def stack_params(robots) -> KinParams:
+    """The kinematic parameters of several robots stacked on a leading axis (float32 NumPy arrays)."""
+    parts = [r.kin_params(np.float32) for r in robots]
+    return KinParams(*(np.stack(field) for field in zip(*parts)))
+
+
+def _bucket(n: int) -> int:
+    """Pad batch sizes to powers of two (at least 64) so a handful of shapes are ever compiled."""
+    return max(64, 1 << (n - 1).bit_length())
+
+
+def _solve_pairs(robots, params, robot_idx, targets, q0, cfg):
+    """IK for the pairs (robot_idx[b], targets[b]) from q0[b]; float64 error from ``Robot.fk``."""
+    n = len(robot_idx)
+    size = _bucket(n)
+    pad = np.concatenate([np.arange(n), np.zeros(size - n, dtype=np.int64)])
+    ri = robot_idx[pad]
+    home = np.stack([r.home for r in robots]).astype(np.float32)[ri]
+    lower = np.stack([r.lower for r in robots]).astype(np.float32)[ri]
+    upper = np.stack([r.upper for r in robots]).astype(np.float32)[ri]
+    gathered = KinParams(*(jnp.asarray(f[ri]) for f in params))
+    q, _ = _ik_batch(gathered, jnp.asarray(targets[pad], jnp.float32), jnp.asarray(q0[pad], jnp.float32),
+                     home, lower, upper, cfg)
+    q = np.asarray(q, dtype=np.float64)[:n]
+    err = np.empty(n)
+    for r in np.unique(robot_idx):
+        sel = robot_idx == r
+        err[sel] = np.linalg.norm(robots[r].fk(q[sel]) - targets[sel], axis=-1)
+    return q, err
+
+
+def solve_ik(robots, targets, *, key: jax.Array, cfg: IKConfig = IKConfig()):
+    """Joint solutions for every (robot, target) pair.
+
+    robots: a list of R :class:`Robot`; targets (N, 3) world-frame positions in metres.
+    Returns q (R, N, 7) float64 and the position error (R, N) in metres, measured in float64 by ``Robot.fk``.
+    The first attempt starts at each robot's home; only the failures are retried, from random postures drawn
+    around home with ``key`` (a wider spread at each retry).
+    """
+    targets = np.asarray(targets, dtype=np.float64)
+    params = stack_params(robots)
+    n_r, n_t = len(robots), len(targets)
+    robot_idx = np.repeat(np.arange(n_r), n_t)
+    flat_targets = np.tile(targets, (n_r, 1))
+    home = np.stack([r.home for r in robots])
+    span = np.stack([r.upper - r.lower for r in robots])
+    q, err = _solve_pairs(robots, params, robot_idx, flat_targets, home[robot_idx], cfg)
+    for attempt in range(cfg.restarts):
+        fail = np.flatnonzero(err > cfg.tolerance)
+        if fail.size == 0:
+            break
+        ri = robot_idx[fail]
+        u = np.empty((fail.size, 7))
+        for r in np.unique(ri):  # per-robot keys: a robot's solutions do not depend on the rest of the fleet
+            sub = jax.random.fold_in(jax.random.fold_in(key, robot_id(robots[r])), attempt)
+            u[ri == r] = np.asarray(jax.random.uniform(sub, (n_t, 7)))[fail[ri == r] % n_t]
+        spread = 0.15 + 0.15 * attempt
+        start = home[ri] + spread * (u - 0.5) * span[ri]
+        start = np.clip(start, np.stack([r.lower for r in robots])[ri], np.stack([r.upper for r in robots])[ri])
+        q_new, err_new = _solve_pairs(robots, params, ri, flat_targets[fail], start, cfg)
+        better = err_new < err[fail]
+        q[fail[better]], err[fail[better]] = q_new[better], err_new[better]
+    return q.reshape(n_r, n_t, 7), err.reshape(n_r, n_t)

@@ -1,0 +1,86 @@
+"""Forward kinematics and the positional Jacobian of a 7-joint serial chain, for NumPy (float64) and JAX.
+
+A chain is a :class:`KinParams` pytree. With ``B`` the base pose, ``O_i = Trans(t_i) RPY(r_i)`` the origin of
+joint ``i`` (fixed joints folded in), ``a_i`` its unit axis and ``O_tip`` the tip transform, the tool pose is
+
+    T(q) = B  O_1 Rot(a_1, q_1)  O_2 Rot(a_2, q_2) ... O_7 Rot(a_7, q_7)  O_tip.
+
+The same code runs on ``numpy`` (``xp=np``, float64, the public :meth:`Robot.fk`) and on ``jax.numpy`` (jit,
+vmap; float32 by default), so there is one implementation of the maths.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from armfleet.robots.transforms import axis_angle_matrix
+
+N_JOINTS = 7
+
+
+class KinParams(NamedTuple):
+    """Kinematic parameters of one robot (or a stack of robots with a leading axis R).
+
+    base_rot (3, 3), base_pos (3,): base pose in the world; origin_rot (8, 3, 3), origin_pos (8, 3): the 7 joint
+    origins then the tip transform, each relative to the previous joint frame; axes (7, 3): unit joint axes.
+    """
+
+    base_rot: Float[Array, "... 3 3"]
+    base_pos: Float[Array, "... 3"]
+    origin_rot: Float[Array, "... 8 3 3"]
+    origin_pos: Float[Array, "... 8 3"]
+    axes: Float[Array, "... 7 3"]
+
+
+class Frames(NamedTuple):
+    """Output of :func:`chain_frames` for joint values q of shape (..., 7).
+
+    points (..., 9, 3): the base origin, the 7 joint origins, the tool point (world frame, metres);
+    axes (..., 7, 3): the joint axes in the world frame; tip_rot (..., 3, 3): the tool orientation.
+    """
+
+    points: np.ndarray
+    axes: np.ndarray
+    tip_rot: np.ndarray
+
+
+def _apply(rot, vec, xp):
+    return xp.einsum("...ij,...j->...i", rot, vec)
+
+
+def chain_frames(params: KinParams, q, xp=np) -> Frames:
+    """World-frame points and axes of the chain at joint values ``q`` (..., 7)."""
+    batch = q.shape[:-1]
+    rot = xp.broadcast_to(params.base_rot, batch + (3, 3))
+    pos = xp.broadcast_to(params.base_pos, batch + (3,))
+    points, axes = [pos], []
+    for i in range(N_JOINTS):
+        pos = pos + _apply(rot, params.origin_pos[i], xp)
+        rot = rot @ params.origin_rot[i]
+        points.append(pos)
+        axes.append(_apply(rot, params.axes[i], xp))
+        rot = rot @ axis_angle_matrix(params.axes[i], q[..., i], xp)
+    pos = pos + _apply(rot, params.origin_pos[N_JOINTS], xp)
+    rot = rot @ params.origin_rot[N_JOINTS]
+    points.append(pos)
+    return Frames(xp.stack(points, axis=-2), xp.stack(axes, axis=-2), rot)
+
+
+def jacobian_from_frames(frames: Frames, xp=np):
+    """Positional Jacobian d tool / d q (..., 3, 7): column i is ``a_i x (p_tool - p_i)`` (revolute joints)."""
+    lever = frames.points[..., -1:, :] - frames.points[..., 1:-1, :]
+    return xp.swapaxes(xp.cross(frames.axes, lever), -1, -2)
+
+
+def tool_points(params: KinParams, q: Float[Array, "... 7"]) -> Float[Array, "... 3"]:
+    """Tool-point positions (..., 3) in JAX; jit- and vmap-able."""
+    return chain_frames(params, q, jnp).points[..., -1, :]
+
+
+#: jitted batched FK: ``fk_jit(params, q)`` with q (N, 7) -> (N, 3)
+fk_jit = jax.jit(tool_points)
