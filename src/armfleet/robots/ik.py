@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from armfleet.errors import ConfigError
+from armfleet.errors import ConfigError, UnreachableError
 from armfleet.robots.kinematics import KinParams, chain_frames, jacobian_from_frames
 
 
@@ -134,3 +134,18 @@ def solve_ik(robots, targets, *, key: jax.Array, cfg: IKConfig = IKConfig()):
         better = err_new < err[fail]
         q[fail[better]], err[fail[better]] = q_new[better], err_new[better]
     return q.reshape(n_r, n_t, 7), err.reshape(n_r, n_t)
+
+
+def inverse_kinematics(robot, targets, *, key: jax.Array, cfg: IKConfig = IKConfig()) -> np.ndarray:
+    """Joint solutions (N, 7) of one robot for targets (N, 3); :class:`UnreachableError` if any is out of reach."""
+    from armfleet.validate import check_array
+
+    targets = check_array(targets, name="targets", tail=(3,)).reshape(-1, 3)
+    q, err = solve_ik([robot], targets, key=key, cfg=cfg)
+    worst = int(np.argmax(err[0]))
+    if err[0, worst] > cfg.tolerance:
+        raise UnreachableError(
+            f"target {np.round(targets[worst], 4).tolist()} is out of reach of robot {robot.name!r} (closest "
+            f"{err[0, worst]:.3f} m away): choose goals inside the workspace (armfleet.data.TargetConfig)"
+        )
+    return q[0]

@@ -1,0 +1,48 @@
+"""FK poses/s (batch 100k, jitted JAX, float32) and IK solves/s (400 robots x 200 targets style batch).
+
+Baseline in the same run: the float64 NumPy FK of ``Robot.fk`` on the same batch.
+Usage: python benchmarks/kinematics.py
+"""
+
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from armfleet.robots import PLATFORMS, fk_jit, load, make_fleet, solve_ik
+from armfleet.data import TargetConfig, sample_targets
+
+
+def best_of(fn, repeats=5):
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return min(times)
+
+
+def main():
+    n = 100_000
+    robot = load("panda")
+    q = np.random.default_rng(0).uniform(robot.lower, robot.upper, (n, 7))
+    params = type(robot.kin_params())(*(jnp.asarray(a, jnp.float32) for a in robot.kin_params()))
+    qj = jnp.asarray(q, jnp.float32)
+    fk_jit(params, qj).block_until_ready()
+    t_jax = best_of(lambda: fk_jit(params, qj).block_until_ready())
+    t_np = best_of(lambda: robot.fk(q), repeats=2)
+    print(f"fk_jax_poses_per_s={n / t_jax:.3e}")
+    print(f"fk_numpy_float64_poses_per_s={n / t_np:.3e}  (jax/numpy ratio {t_np / t_jax:.1f}x)")
+
+    robots = make_fleet(PLATFORMS, 25, seed=0)
+    targets = sample_targets(TargetConfig(count=200), key=jax.random.PRNGKey(1))
+    solve_ik(robots[:4], targets[:10], key=jax.random.PRNGKey(0))  # compile the common shapes
+    t = time.perf_counter()
+    _, err = solve_ik(robots, targets, key=jax.random.PRNGKey(0))
+    dt = time.perf_counter() - t
+    print(f"ik_solves_per_s={err.size / dt:.3e}  ({err.size} solves, success {(err <= 1e-3).mean():.4f})")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,98 @@
+"""Trajectories: timing, dense checks, collision model, and RRTConnect around an obstacle."""
+
+import numpy as np
+import pytest
+
+from armfleet.planning import Box, TrajectoryConfig, check_path, collision_model, commands, plan_rrt, posture_reasons
+from armfleet.planning.collision import OBSTACLE, OK, SELF, TABLE, segment_distance
+from armfleet.planning.planner import plan_fleet
+from armfleet.planning.trajectory import straight_commands
+from armfleet.robots import load
+
+
+def test_segment_distance_against_brute_force(rng):
+    for _ in range(200):
+        p1, q1, p2, q2 = rng.normal(size=(4, 3))
+        s = np.linspace(0, 1, 401)
+        a = p1 + s[:, None] * (q1 - p1)
+        b = p2 + s[:, None] * (q2 - p2)
+        brute = np.linalg.norm(a[:, None] - b[None], axis=-1).min()
+        assert segment_distance(p1, q1, p2, q2, np) == pytest.approx(brute, abs=5e-3)
+        assert segment_distance(p1, q1, p2, q2, np) <= brute + 1e-12
+
+
+def test_min_jerk_commands_start_and_end_at_rest():
+    robot = load("panda")
+    goal = robot.home + 0.3
+    cfg = TrajectoryConfig()
+    cmd = commands(np.stack([robot.home, goal]), cfg)
+    assert cmd.shape == (14, 7)
+    np.testing.assert_allclose(cmd[-1], goal)
+    np.testing.assert_allclose(straight_commands(robot.home, goal, cfg), cmd, atol=1e-12)
+    steps = np.diff(np.concatenate([robot.home[None], cmd]), axis=0)
+    assert np.abs(steps[0]).max() < 0.05 * np.abs(steps).max()  # slow start
+    assert np.abs(steps[-1]).max() < 0.05 * np.abs(steps).max()  # slow stop
+
+
+def test_collision_model_detects_table_and_self_contact():
+    robot = load("panda")
+    model = collision_model(robot)
+    assert posture_reasons(robot.joint_positions(robot.home), model, (), np) == OK
+    down = robot.home.copy()
+    down[1] = 1.7  # shoulder forward: the arm dives through the table
+    assert posture_reasons(robot.joint_positions(down), model, (), np) == TABLE
+
+
+def test_self_collision_agrees_with_brute_force(rng):
+    """On random postures, the capsule check equals a brute-force distance over points sampled on each axis."""
+    robot = load("baxter")
+    model = collision_model(robot)
+    u = np.linspace(0, 1, 101)[:, None]
+    n_self = 0
+    for q in rng.uniform(robot.lower, robot.upper, (300, 7)):
+        pts = robot.joint_positions(q)
+        code = posture_reasons(pts, model, (), np)
+        if code == TABLE:
+            continue
+        gap = np.inf
+        for i, j in zip(*np.nonzero(model.check_pairs)):
+            a = pts[i] + u * (pts[i + 1] - pts[i])
+            b = pts[j] + u * (pts[j + 1] - pts[j])
+            gap = min(gap, np.linalg.norm(a[:, None] - b[None], axis=-1).min() - 2 * model.radius)
+        if abs(gap) < 5e-3:
+            continue  # borderline: the sampled distance is only approximate
+        assert (code == SELF) == (gap < 0)
+        n_self += code == SELF
+    assert n_self > 5
+
+
+def test_velocity_limit_is_checked():
+    robot = load("gen3")
+    goal = np.clip(robot.home + 2.5, robot.lower, robot.upper)
+    args = (robot.kin_params(), collision_model(robot), robot.lower, robot.upper, robot.velocity)
+    path = np.stack([robot.home, goal])
+    fast = check_path(path, *args, TrajectoryConfig(duration=0.5))
+    assert fast == 3  # velocity_limit
+
+
+def test_rrt_goes_around_a_box_where_the_straight_path_collides():
+    robot = load("panda")
+    goal = robot.home.copy()
+    goal[0] = 1.2  # swing the arm sideways
+    cfg = TrajectoryConfig()
+    mid = robot.fk(commands(np.stack([robot.home, goal]), cfg)[6])
+    box = Box(center=tuple(mid), half_extents=(0.04, 0.04, 0.04))
+    args = (robot.kin_params(), collision_model(robot), robot.lower, robot.upper, robot.velocity, cfg)
+    assert check_path(np.stack([robot.home, goal]), *args, (box,), np) == OBSTACLE
+    path = plan_rrt(robot, robot.home, goal, boxes=(box,), traj=cfg)
+    assert len(path) > 2
+    assert check_path(path, *args, (box,), np) == OK
+    np.testing.assert_allclose(path[0], robot.home)
+    np.testing.assert_allclose(path[-1], goal)
+    # and through plan_fleet, the auto planner falls back to RRT
+    traj, reason, used = plan_fleet([robot], goal[None, None], np.ones((1, 1), bool), boxes=(box,))
+    assert reason[0, 0] == OK and used[0, 0] == 1
+    np.testing.assert_allclose(traj[0, 0, -1], goal, atol=1e-9)
+    traj, reason, used = plan_fleet([robot], goal[None, None], np.ones((1, 1), bool), boxes=(box,),
+                                    planner="straight")
+    assert reason[0, 0] == OBSTACLE
