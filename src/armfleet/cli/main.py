@@ -7,9 +7,10 @@ import sys
 import tyro
 
 from armfleet.cli.generate import Generate
+from armfleet.cli.train import MetaTrain, TrainPolicy, TrainVAE
 from armfleet.errors import ArmfleetError
 
-COMMANDS = {"generate": Generate}
+COMMANDS = {"generate": Generate, "train-vae": TrainVAE, "train-policy": TrainPolicy, "meta-train": MetaTrain}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -52,11 +52,10 @@ def to_jsonable(obj):
     return obj
 
 
-def generate(cfg: GenerateConfig, *, progress: Callable[[str, int, int], None] | None = None) -> Dataset:
-    """Build the dataset of ``cfg``. ``progress(stage, done, total)`` reports the planning stage."""
+def plan_robots(robots, targets, cfg: GenerateConfig, *, progress=None) -> dict:
+    """Trajectories of ``robots`` to ``targets`` (N, 3): the arrays of a :class:`Dataset` (a pure work unit of
+    its inputs and ``cfg.seed``; IK restarts draw from per-robot keys)."""
     key = jax.random.PRNGKey(cfg.seed)
-    robots = make_fleet(cfg.platforms, cfg.per_platform, cfg.seed, scale_range=cfg.scale_range)
-    targets = sample_targets(cfg.targets, key=jax.random.fold_in(key, 1))
     if progress:
         progress("inverse kinematics", 0, len(robots))
     goals, ik_error = solve_ik(robots, targets, key=jax.random.fold_in(key, 2), cfg=cfg.ik)
@@ -70,6 +69,15 @@ def generate(cfg: GenerateConfig, *, progress: Callable[[str, int, int], None] |
     end_positions = np.stack([r.fk(trajectories[i, :, -1]) for i, r in enumerate(robots)])
     end_error = np.linalg.norm(end_positions - targets[None], axis=-1)
     valid = (reason == OK) & (end_error <= cfg.ik.tolerance)
+    return {"trajectories": trajectories, "end_positions": end_positions, "valid": valid, "reason": reason,
+            "planner": planner, "ik_error": ik_error}
+
+
+def generate(cfg: GenerateConfig, *, progress: Callable[[str, int, int], None] | None = None) -> Dataset:
+    """Build the dataset of ``cfg``. ``progress(stage, done, total)`` reports the stages."""
+    robots = make_fleet(cfg.platforms, cfg.per_platform, cfg.seed, scale_range=cfg.scale_range)
+    targets = sample_targets(cfg.targets, key=jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 1))
+    arrays = plan_robots(robots, targets, cfg, progress=progress)
     manifest = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -80,8 +88,7 @@ def generate(cfg: GenerateConfig, *, progress: Callable[[str, int, int], None] |
         "planners": {"-1": "none", "0": "straight", "1": "rrt"},
         "robots": [r.name for r in robots],
     }
-    return Dataset(robots=robots, targets=targets, trajectories=trajectories, end_positions=end_positions,
-                   valid=valid, reason=reason, planner=planner, ik_error=ik_error, manifest=manifest)
+    return Dataset(robots=robots, targets=targets, manifest=manifest, **arrays)
 
 
 def summarize(ds: Dataset) -> list[dict]:

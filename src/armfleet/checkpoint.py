@@ -1,0 +1,94 @@
+"""Checkpoints: a directory of ``params.safetensors`` + ``config.json``; no pickle, no code runs on load.
+
+Parameters are a pytree flattened to names like ``['encoder'][0]['w']``; loading rebuilds the pytree from a
+template (the model's ``init`` under the stored config) and checks every name and shape against it.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+from pathlib import Path
+
+import jax
+import numpy as np
+from safetensors import SafetensorError
+from safetensors.numpy import load as st_load
+from safetensors.numpy import save as st_save
+
+from armfleet.errors import FileFormatError
+from armfleet.io import read_json
+
+FORMAT = "armfleet-checkpoint"
+FORMAT_VERSION = 1
+
+
+def _flatten(params) -> dict[str, np.ndarray]:
+    leaves, _ = jax.tree_util.tree_flatten_with_path(params)
+    return {jax.tree_util.keystr(path): np.asarray(leaf) for path, leaf in leaves}
+
+
+def save_checkpoint(directory: str | Path, params, *, kind: str, config: dict, files: dict | None = None) -> Path:
+    """Write ``params``, ``config`` and extra text ``files`` (name -> text) atomically (a temporary directory
+    renamed into place)."""
+    directory = Path(directory)
+    directory.parent.mkdir(parents=True, exist_ok=True)
+    tensors = _flatten(params)
+    meta = {"format": FORMAT, "format_version": FORMAT_VERSION, "kind": kind, "config": config,
+            "shapes": {k: list(v.shape) for k, v in tensors.items()}}
+    tmp = Path(tempfile.mkdtemp(dir=directory.parent, prefix=f".{directory.name}."))
+    try:
+        (tmp / "params.safetensors").write_bytes(st_save(tensors))
+        (tmp / "config.json").write_text(json.dumps(meta, indent=1) + "\n")
+        for name, text in (files or {}).items():
+            (tmp / name).write_text(text)
+        if directory.exists():
+            shutil.rmtree(directory)
+        tmp.rename(directory)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return directory
+
+
+def read_config(directory: str | Path, *, kind: str) -> dict:
+    """The stored config of a checkpoint of ``kind``; a clear error for another format, version or kind."""
+    directory = Path(directory)
+    meta = read_json(directory / "config.json", what="checkpoint config")
+    if meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
+        raise FileFormatError(
+            f"{str(directory)!r} is {meta.get('format')!r} version {meta.get('format_version')!r}, expected "
+            f"{FORMAT!r} version {FORMAT_VERSION}: retrain it with this armfleet"
+        )
+    if meta.get("kind") != kind:
+        raise FileFormatError(f"{str(directory)!r} holds a {meta.get('kind')!r} checkpoint, expected {kind!r}")
+    return meta["config"]
+
+
+def load_checkpoint(directory: str | Path, template, *, kind: str):
+    """Parameters shaped like ``template``, read from ``directory`` (checked name by name and shape by shape)."""
+    directory = Path(directory)
+    read_config(directory, kind=kind)
+    try:
+        tensors = st_load((directory / "params.safetensors").read_bytes())
+    except FileNotFoundError as exc:
+        raise FileFormatError(f"checkpoint {str(directory)!r} lacks params.safetensors: retrain it") from exc
+    except (OSError, SafetensorError, ValueError) as exc:
+        raise FileFormatError(f"checkpoint {str(directory)!r} is corrupt ({exc}): retrain it") from exc
+    leaves, treedef = jax.tree_util.tree_flatten_with_path(template)
+    out = []
+    for path, leaf in leaves:
+        name = jax.tree_util.keystr(path)
+        if name not in tensors:
+            raise FileFormatError(f"checkpoint {str(directory)!r} lacks tensor {name}: it is another model")
+        if tensors[name].shape != np.shape(leaf):
+            raise FileFormatError(
+                f"checkpoint {str(directory)!r}: {name} has shape {tensors[name].shape}, expected "
+                f"{np.shape(leaf)}: it was trained with another architecture"
+            )
+        out.append(tensors[name])  # NumPy, bit-exact; callers move it to the device
+    extra = set(tensors) - {jax.tree_util.keystr(p) for p, _ in leaves}
+    if extra:
+        raise FileFormatError(f"checkpoint {str(directory)!r} has unexpected tensors {sorted(extra)[:3]}")
+    return jax.tree_util.tree_unflatten(treedef, out)

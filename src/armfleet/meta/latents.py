@@ -1,0 +1,27 @@
+"""Consistent action latents (Sec. IV-D): every trajectory gets the alpha' of its reference-robot twin.
+
+A trajectory tau' of any robot is matched to the trajectory tau'_* of the reference robot's dataset whose end
+state (tool position) is nearest to tau''s end state, and alpha' is the mean of q(alpha | tau'_*) under the
+reference VAE encoder. Matching by end state, not by target index, works for demonstrations recorded anywhere.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from armfleet.models.vae import encode
+
+
+def consistent_latents(end_positions, ref_end_positions, ref_tau, vae: dict):
+    """alpha' (..., 6) and the match distance (...) in metres for end positions (..., 3).
+
+    ref_end_positions (M, 3) and ref_tau (M, 98): the reference robot's valid trajectories (normalised).
+    """
+    ends = np.asarray(end_positions, dtype=np.float64)
+    flat = ends.reshape(-1, 3)
+    d2 = ((flat[:, None, :] - np.asarray(ref_end_positions)[None]) ** 2).sum(-1)
+    nearest = np.argmin(d2, axis=1)
+    dist = np.sqrt(d2[np.arange(len(flat)), nearest])
+    ref_alpha = np.asarray(encode(vae, jnp.asarray(ref_tau, jnp.float32))[0])
+    return ref_alpha[nearest].reshape(ends.shape[:-1] + (-1,)), dist.reshape(ends.shape[:-1])

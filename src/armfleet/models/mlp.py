@@ -1,0 +1,27 @@
+"""Dense ReLU networks over explicit parameter pytrees: ``init_mlp(key, sizes) -> params``, ``mlp(params, x)``."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+
+def init_mlp(key: jax.Array, sizes: tuple[int, ...], *, scale: float = 1.0) -> list[dict]:
+    """He-initialised layers ``sizes[0] -> ... -> sizes[-1]``: a list of {"w": (in, out), "b": (out,)}."""
+    layers = []
+    for k, (n_in, n_out) in zip(jax.random.split(key, len(sizes) - 1), zip(sizes[:-1], sizes[1:])):
+        w = jax.random.normal(k, (n_in, n_out)) * jnp.sqrt(2.0 / n_in) * scale
+        layers.append({"w": w, "b": jnp.zeros(n_out)})
+    return layers
+
+
+def mlp(params: list[dict], x: jax.Array) -> jax.Array:
+    """ReLU between layers, linear output. x (..., in) -> (..., out)."""
+    for layer in params[:-1]:
+        x = jax.nn.relu(x @ layer["w"] + layer["b"])
+    return x @ params[-1]["w"] + params[-1]["b"]
+
+
+def gaussian_kl(mean: jax.Array, log_var: jax.Array) -> jax.Array:
+    """KL(N(mean, exp(log_var)) || N(0, I)) summed over the last axis."""
+    return 0.5 * jnp.sum(jnp.exp(log_var) + mean**2 - 1.0 - log_var, axis=-1)

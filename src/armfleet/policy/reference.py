@@ -1,0 +1,69 @@
+"""The reference robot i* (Sec. IV-D): its trajectories to a dataset's targets, the VAE and the policy on it."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from armfleet.checkpoint import load_checkpoint, read_config, save_checkpoint
+from armfleet.data.generate import GenerateConfig, plan_robots
+from armfleet.models.normalize import normalize
+from armfleet.models.vae import VAEConfig, init_vae
+from armfleet.policy.subpolicy import init_policy
+from armfleet.robots.platforms import load
+from armfleet.robots.robot import Robot
+
+
+@dataclasses.dataclass(frozen=True)
+class Reference:
+    """The reference robot and its valid trajectories: tau (M, 98) normalised, end positions (M, 3)."""
+
+    robot: Robot
+    tau: np.ndarray
+    end_positions: np.ndarray
+    targets: np.ndarray
+
+
+def reference_data(targets, *, platform: str = "yumi", seed: int = 0) -> Reference:
+    """Trajectories of the nominal robot of ``platform`` to ``targets`` (N, 3), valid ones only."""
+    robot = load(platform)
+    arrays = plan_robots([robot], np.asarray(targets), GenerateConfig(platforms=(platform,), seed=seed))
+    valid = arrays["valid"][0]
+    return Reference(robot, normalize(robot, arrays["trajectories"][0][valid]), arrays["end_positions"][0][valid],
+                     np.asarray(targets)[valid])
+
+
+def save_vae(directory, vae: dict, ref: Reference, cfg: VAEConfig, *, files=None):
+    params = {"vae": vae, "reference": {"tau": jnp.asarray(ref.tau), "end_positions": jnp.asarray(ref.end_positions),
+                                        "targets": jnp.asarray(ref.targets)}}
+    config = {"vae": {"steps": cfg.steps, "learning_rate": cfg.learning_rate, "beta": cfg.beta,
+                      "encoder": list(cfg.encoder)},
+              "reference_robot": ref.robot.to_dict(), "n_reference": int(len(ref.tau))}
+    return save_checkpoint(directory, params, kind="vae", config=config, files=files)
+
+
+def load_vae(directory) -> tuple[dict, Reference]:
+    config = read_config(directory, kind="vae")
+    vcfg = VAEConfig(**{**config["vae"], "encoder": tuple(config["vae"]["encoder"])})
+    m = config["n_reference"]
+    template = {"vae": init_vae(jax.random.PRNGKey(0), vcfg),
+                "reference": {"tau": np.zeros((m, 98), np.float64), "end_positions": np.zeros((m, 3)),
+                              "targets": np.zeros((m, 3))}}
+    params = load_checkpoint(directory, template, kind="vae")
+    ref = Reference(Robot.from_dict(config["reference_robot"]),
+                    *(np.asarray(params["reference"][k], np.float64) for k in ("tau", "end_positions", "targets")))
+    vae = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), params["vae"])
+    return vae, ref
+
+
+def save_policy(directory, policy: dict, *, config: dict, files=None):
+    return save_checkpoint(directory, policy, kind="policy", config=config, files=files)
+
+
+def load_policy(directory) -> tuple[dict, dict]:
+    config = read_config(directory, kind="policy")
+    policy = load_checkpoint(directory, init_policy(jax.random.PRNGKey(0)), kind="policy")
+    return jax.tree_util.tree_map(jnp.asarray, policy), config
