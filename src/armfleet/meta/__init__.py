@@ -1,10 +1,11 @@
 """Meta-learning: consistent action latents, the four meta-learners, and meta-training."""
 
+from armfleet.meta.baselines import best_sample, train_oracle
 from armfleet.meta.latents import consistent_latents
 from armfleet.meta.methods import (METHODS, MethodConfig, Support, adapt, adapt_samples, encode_task, init,
                                    inner_step, predict, support_loss, task_loss)
 from armfleet.meta.train import TaskData, TrainConfig, make_step, meta_train, sample_tasks
 
-__all__ = ["METHODS", "MethodConfig", "Support", "TaskData", "TrainConfig", "adapt", "adapt_samples",
+__all__ = ["METHODS", "MethodConfig", "Support", "TaskData", "TrainConfig", "adapt", "adapt_samples", "best_sample",
            "consistent_latents", "encode_task", "init", "inner_step", "make_step", "meta_train", "predict",
-           "sample_tasks", "support_loss", "task_loss"]
+           "sample_tasks", "support_loss", "task_loss", "train_oracle"]

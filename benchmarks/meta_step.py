@@ -1,0 +1,42 @@
+"""Steady-state time of one meta-training step of the real training code (armfleet.meta.make_step).
+
+Usage: python benchmarks/meta_step.py --method ours|maml|versa|avi --meta-batch B
+Synthetic data of the paper's shapes (400 robots x 200 trajectories); prints ms_per_step as its last line.
+"""
+
+import argparse
+import time
+
+import jax
+import numpy as np
+
+from armfleet.meta import METHODS, MethodConfig, TaskData, TrainConfig, init, make_step
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--method", choices=METHODS, default="ours")
+    parser.add_argument("--meta-batch", type=int, default=32)
+    parser.add_argument("--steps", type=int, default=200)
+    args = parser.parse_args()
+    rng = np.random.default_rng(0)
+    data = TaskData(*(jax.numpy.asarray(a, jax.numpy.float32) for a in (
+        rng.normal(size=(400, 200, 6)), rng.normal(size=(400, 200, 98)), np.ones((400, 200)))))
+    method = MethodConfig(method=args.method)
+    opt, step = make_step(method, TrainConfig(meta_batch=args.meta_batch), data, np.arange(400))
+    params = init(jax.random.PRNGKey(0), method)
+    state = opt.init(params)
+    for i in range(5):  # compile and warm up
+        params, state, loss = step(params, state, jax.random.PRNGKey(i))
+    loss.block_until_ready()
+    t = time.perf_counter()
+    for i in range(args.steps):
+        params, state, loss = step(params, state, jax.random.PRNGKey(100 + i))
+    loss.block_until_ready()
+    ms = 1000 * (time.perf_counter() - t) / args.steps
+    print(f"method={args.method} meta_batch={args.meta_batch}")
+    print(f"ms_per_step={ms:.3f}")
+
+
+if __name__ == "__main__":
+    main()
