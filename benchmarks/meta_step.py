@@ -1,7 +1,8 @@
 """Steady-state time of one meta-training step of the real training code (armfleet.meta.make_step).
 
 Usage: python benchmarks/meta_step.py --method ours|maml|versa|avi --meta-batch B
-Synthetic data of the paper's shapes (400 robots x 200 trajectories); prints ms_per_step as its last line.
+Synthetic data of the paper's shapes (400 robots x 200 trajectories). --runs S times S independent trainings
+vmapped in one step (as `armfleet reproduce` runs the splits of a scenario); prints ms_per_step last.
 """
 
 import argparse
@@ -10,7 +11,7 @@ import time
 import jax
 import numpy as np
 
-from armfleet.meta import METHODS, MethodConfig, TaskData, TrainConfig, init, make_step
+from armfleet.meta import METHODS, MethodConfig, TaskData, TrainConfig, make_step
 
 
 def main():
@@ -18,23 +19,24 @@ def main():
     parser.add_argument("--method", choices=METHODS, default="ours")
     parser.add_argument("--meta-batch", type=int, default=32)
     parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--runs", type=int, default=1)
     args = parser.parse_args()
     rng = np.random.default_rng(0)
     data = TaskData(*(jax.numpy.asarray(a, jax.numpy.float32) for a in (
         rng.normal(size=(400, 200, 6)), rng.normal(size=(400, 200, 98)), np.ones((400, 200)))))
     method = MethodConfig(method=args.method)
-    opt, step = make_step(method, TrainConfig(meta_batch=args.meta_batch), data, np.arange(400))
-    params = init(jax.random.PRNGKey(0), method)
-    state = opt.init(params)
+    ids = np.tile(np.arange(400), (args.runs, 1))
+    keys = jax.random.split(jax.random.PRNGKey(0), args.runs)
+    state, step = make_step(method, TrainConfig(meta_batch=args.meta_batch), data, ids, keys=keys)
     for i in range(5):  # compile and warm up
-        params, state, loss = step(params, state, jax.random.PRNGKey(i))
+        state, loss = step(state, i)
     loss.block_until_ready()
     t = time.perf_counter()
     for i in range(args.steps):
-        params, state, loss = step(params, state, jax.random.PRNGKey(100 + i))
+        state, loss = step(state, 100 + i)
     loss.block_until_ready()
     ms = 1000 * (time.perf_counter() - t) / args.steps
-    print(f"method={args.method} meta_batch={args.meta_batch}")
+    print(f"method={args.method} meta_batch={args.meta_batch} runs={args.runs}")
     print(f"ms_per_step={ms:.3f}")
 
 

@@ -57,50 +57,87 @@ def sample_tasks(data: TaskData, robot_ids, key, n_query: int):
     return jax.vmap(one)(robot_ids, jax.random.split(key, robot_ids.shape[0]))
 
 
-def make_step(method: MethodConfig, cfg: TrainConfig, data: TaskData, train_ids: np.ndarray):
-    """The jitted meta-training step ``step(params, opt_state, key) -> (params, opt_state, loss)``."""
-    opt = optax.adam(cfg.learning_rate)
-    ids = jnp.asarray(train_ids)
-    n_query = min(cfg.query, int(np.min(np.asarray(data.valid)[train_ids].sum(axis=1))) - SHOTS)
+def query_size(cfg: TrainConfig, data: TaskData) -> int:
+    """Query-set size: ``cfg.query``, or fewer where some robot has fewer valid trajectories."""
+    n_query = min(cfg.query, int(np.min(np.asarray(data.valid).sum(axis=1))) - SHOTS)
     if n_query < 1:
-        raise ConfigError(f"every training robot needs more than {SHOTS} valid trajectories")
-    replace = len(train_ids) < cfg.meta_batch
+        raise ConfigError(f"every robot needs more than {SHOTS} valid trajectories to meta-train on")
+    return n_query
 
-    def loss_fn(params, key):
-        k_ids, k_tasks, k_lat = jax.random.split(key, 3)
-        rids = jax.random.choice(k_ids, ids, (cfg.meta_batch,), replace=replace)
-        support, query, weight = sample_tasks(data, rids, k_tasks, n_query)
-        keys = jax.random.split(k_lat, cfg.meta_batch)
-        losses = jax.vmap(task_loss, in_axes=(None, 0, 0, 0, 0, None, None))(
-            params, support, query, weight, keys, method, cfg.beta)
-        return jnp.mean(losses)
 
-    @partial(jax.jit, donate_argnums=(0, 1))
-    def step(params, opt_state, key):
-        loss, grads = jax.value_and_grad(loss_fn)(params, key)
-        updates, opt_state = opt.update(grads, opt_state)
-        return optax.apply_updates(params, updates), opt_state, loss
+def _loss(params, key, data: TaskData, ids, method: MethodConfig, cfg: TrainConfig, n_query: int):
+    k_ids, k_tasks, k_lat = jax.random.split(key, 3)
+    rids = jax.random.choice(k_ids, ids, (cfg.meta_batch,), replace=ids.shape[0] < cfg.meta_batch)
+    support, query, weight = sample_tasks(data, rids, k_tasks, n_query)
+    keys = jax.random.split(k_lat, cfg.meta_batch)
+    losses = jax.vmap(task_loss, in_axes=(None, 0, 0, 0, 0, None, None))(
+        params, support, query, weight, keys, method, cfg.beta)
+    return jnp.mean(losses)
 
-    return opt, step
+
+@partial(jax.jit, static_argnames=("method", "cfg", "n_query"), donate_argnums=(0, 1))
+def train_step_runs(params, opt_state, keys, data: TaskData, ids, *, method: MethodConfig, cfg: TrainConfig,
+                    n_query: int):
+    """One meta-training step of S independent runs (vmapped): params, opt_state, keys (S,), ids (S, n_train)
+    -> (params, opt_state, losses (S,)). data and ids are arguments, not constants, so every training of the
+    same shapes shares one compilation."""
+
+    def one(p, s, k, i):
+        loss, grads = jax.value_and_grad(_loss)(p, k, data, i, method, cfg, n_query)
+        updates, s = optax.adam(cfg.learning_rate).update(grads, s)
+        return optax.apply_updates(p, updates), s, loss
+
+    if keys.shape[0] == 1:  # one run: skip the vmap, whose batching of the sampling costs about 25% here
+        squeeze = lambda tree: jax.tree_util.tree_map(lambda a: a[0], tree)  # noqa: E731
+        out = one(squeeze(params), squeeze(opt_state), keys[0], ids[0])
+        return jax.tree_util.tree_map(lambda a: a[None], out)
+    return jax.vmap(one)(params, opt_state, keys, ids)
+
+
+def make_step(method: MethodConfig, cfg: TrainConfig, data: TaskData, train_ids, *, keys: jax.Array):
+    """The training state of S runs (rows of ``train_ids`` (S, n_train), keys (S,)) and its bound step
+    ``step(state, key_index) -> (state, losses)``: exactly what :func:`meta_train_runs` executes."""
+    data = TaskData(*(jnp.asarray(a, jnp.float32) for a in data))
+    n_query = query_size(cfg, data)
+    k_init = jax.vmap(lambda k: jax.random.split(k)[0])(keys)
+    k_run = jax.vmap(lambda k: jax.random.split(k)[1])(keys)
+    params = jax.vmap(lambda k: init(k, method))(k_init)
+    opt_state = jax.vmap(optax.adam(cfg.learning_rate).init)(params)
+    ids = jnp.asarray(np.asarray(train_ids))
+
+    def step(state, i):
+        step_keys = jax.vmap(lambda k: jax.random.fold_in(k, i))(k_run)
+        params, opt_state, loss = train_step_runs(*state, step_keys, data, ids, method=method, cfg=cfg,
+                                                  n_query=n_query)
+        return (params, opt_state), loss
+
+    return (params, opt_state), step
+
+
+def meta_train_runs(method: MethodConfig, cfg: TrainConfig, data: TaskData, train_ids, *, keys: jax.Array,
+                    log=None) -> dict:
+    """Independent trainings, one per row of ``train_ids`` (S, n_train) and key (S,), vmapped in one program.
+
+    Returns params with a leading run axis S. ``log(metrics)`` once per epoch with the per-run losses.
+    """
+    train_ids = np.asarray(train_ids)
+    state, step = make_step(method, cfg, data, train_ids, keys=keys)
+    steps_per_epoch = max(1, train_ids.shape[1] // cfg.meta_batch)
+    i = 0
+    for epoch in range(cfg.epochs):
+        total = 0.0
+        for _ in range(steps_per_epoch):
+            state, loss = step(state, i)
+            total = total + loss
+            i += 1
+        if log is not None:
+            log({"epoch": epoch, "loss": (np.asarray(total) / steps_per_epoch).tolist()})
+    return state[0]
 
 
 def meta_train(method: MethodConfig, cfg: TrainConfig, data: TaskData, train_ids, *, key: jax.Array,
                log=None) -> dict:
     """Train ``method`` on the robots ``train_ids``; ``log(metrics)`` once per epoch. Returns the params."""
-    train_ids = np.asarray(train_ids)
-    data = TaskData(*(jnp.asarray(a, jnp.float32) for a in data))
-    k_init, k_run = jax.random.split(key)
-    params = init(k_init, method)
-    opt, step = make_step(method, cfg, data, train_ids)
-    opt_state = opt.init(params)
-    steps_per_epoch = max(1, len(train_ids) // cfg.meta_batch)
-    i = 0
-    for epoch in range(cfg.epochs):
-        total = 0.0
-        for _ in range(steps_per_epoch):
-            params, opt_state, loss = step(params, opt_state, jax.random.fold_in(k_run, i))
-            total += loss
-            i += 1
-        if log is not None:
-            log({"epoch": epoch, "loss": float(total) / steps_per_epoch})
-    return params
+    single = (lambda m: log({**m, "loss": m["loss"][0]})) if log is not None else None
+    params = meta_train_runs(method, cfg, data, np.asarray(train_ids)[None], keys=key[None], log=single)
+    return jax.tree_util.tree_map(lambda a: a[0], params)
