@@ -13,15 +13,16 @@ err = Console(stderr=True)
 
 @contextmanager
 def progress_bar():
-    """A rich progress bar on stderr; yields ``update(stage, done, total)``."""
+    """A rich progress bar on stderr; yields ``update(stage, done, total, label=None)`` (label: the text shown,
+    default the stage)."""
     columns = (TextColumn("{task.description:<22}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
                TimeElapsedColumn(), TimeRemainingColumn())
     with Progress(*columns, console=err, transient=False) as bar:
         tasks: dict[str, int] = {}
 
-        def update(stage: str, done: int, total: int) -> None:
+        def update(stage: str, done: int, total: int, label: str | None = None) -> None:
             if stage not in tasks:
-                tasks[stage] = bar.add_task(stage, total=total)
-            bar.update(tasks[stage], completed=done, total=total)
+                tasks[stage] = bar.add_task(label or stage, total=total)
+            bar.update(tasks[stage], completed=done, total=total, description=label or stage)
 
         yield update

@@ -7,10 +7,12 @@ import sys
 import tyro
 
 from armfleet.cli.generate import Generate
+from armfleet.cli.reproduce import Reproduce
 from armfleet.cli.train import MetaTrain, TrainPolicy, TrainVAE
 from armfleet.errors import ArmfleetError
 
-COMMANDS = {"generate": Generate, "train-vae": TrainVAE, "train-policy": TrainPolicy, "meta-train": MetaTrain}
+COMMANDS = {"generate": Generate, "train-vae": TrainVAE, "train-policy": TrainPolicy, "meta-train": MetaTrain,
+            "reproduce": Reproduce}
 
 
 def main(argv: list[str] | None = None) -> int:

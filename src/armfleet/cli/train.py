@@ -18,8 +18,8 @@ from armfleet.data import TargetConfig, load_dataset, sample_targets, to_jsonabl
 from armfleet.errors import ConfigError
 from armfleet.meta import METHODS, MethodConfig, TaskData, TrainConfig, consistent_latents, meta_train
 from armfleet.models import VAEConfig, encode, normalize, train_vae
-from armfleet.policy import PolicyConfig, reaching_errors, train_em, train_supervised
-from armfleet.policy.reference import load_vae, reference_data, save_policy, save_vae
+from armfleet.policy import PolicyConfig, reaching_errors
+from armfleet.policy.reference import load_vae, reference_data, save_policy, save_vae, train_reference_policy
 from armfleet.robots import PLATFORMS
 
 
@@ -65,7 +65,8 @@ class TrainVAE:
 
 @dataclasses.dataclass(frozen=True)
 class TrainPolicy:
-    """Train the sub-policy pi(alpha | goal) on the reference robot (EM policy search, or supervised)."""
+    """Train the sub-policy pi(alpha | goal) on the reference robot: supervised regression on the VAE latents,
+    refined by EM policy search (--algo em, the default) or not (--algo supervised)."""
 
     data: Path
     vae: Path
@@ -83,11 +84,9 @@ class TrainPolicy:
         with progress_bar() as update:
             if self.algo == "em":
                 log = MetricsLog(update, "EM", cfg.iterations, "iteration")
-                policy = train_em(vae["decoder"], ref.robot, box, key=key, cfg=cfg, log=log)
             else:
                 log = MetricsLog(update, "supervised", cfg.supervised_steps, "step")
-                alphas = encode(vae, jnp.asarray(ref.tau, jnp.float32))[0]
-                policy = train_supervised(ref.targets, alphas, box, key=key, cfg=cfg, log=log)
+            policy = train_reference_policy(vae, ref, box, key=key, cfg=cfg, log=log)
         held_out = sample_targets(TargetConfig(count=200, center=tuple(box[0]), half_extents=tuple(box[1])),
                                   key=jax.random.fold_in(key, 7))
         errors = reaching_errors(policy, vae["decoder"], ref.robot, held_out, box)

@@ -59,6 +59,21 @@ def load_vae(directory) -> tuple[dict, Reference]:
     return vae, ref
 
 
+def train_reference_policy(vae: dict, ref: Reference, box, *, key: jax.Array, cfg, log=None) -> dict:
+    """The sub-policy of armfleet: ``cfg.algo == "supervised"``: regression on the encoder means of the
+    reference trajectories; ``"em"``: that regression refined by EM policy search on the reference robot."""
+    from armfleet.models.vae import encode
+    from armfleet.policy.train import train_em, train_supervised
+
+    k_sup, k_em = jax.random.split(key)
+    alphas = encode(vae, jnp.asarray(ref.tau, jnp.float32))[0]
+    policy = train_supervised(ref.targets, alphas, box, key=k_sup, cfg=cfg,
+                              log=log if cfg.algo == "supervised" else None)
+    if cfg.algo == "em":
+        policy = train_em(vae["decoder"], ref.robot, box, key=k_em, cfg=cfg, log=log, start=policy)
+    return policy
+
+
 def save_policy(directory, policy: dict, *, config: dict, files=None):
     return save_checkpoint(directory, policy, kind="policy", config=config, files=files)
 

@@ -43,6 +43,7 @@ class PolicyConfig:
     m_steps: int = 20
     learning_rate: float = 3e-3
     supervised_steps: int = 3000
+    start_log_std: float = -2.0
 
     def __post_init__(self):
         if self.algo not in ("em", "supervised"):
@@ -91,14 +92,23 @@ def reaching_errors(policy: dict, phi, robot, goals, box) -> np.ndarray:
     return np.linalg.norm(robot.fk(q) - np.asarray(goals), axis=-1)
 
 
-def train_em(phi, robot, box, *, key: jax.Array, cfg: PolicyConfig = PolicyConfig(), log=None) -> dict:
-    """EM policy search (module docstring) on ``robot`` with decoder ``phi``; box = (centre, half extents)."""
+def train_em(phi, robot, box, *, key: jax.Array, cfg: PolicyConfig = PolicyConfig(), log=None,
+             start: dict | None = None) -> dict:
+    """EM policy search (module docstring) on ``robot`` with decoder ``phi``; box = (centre, half extents).
+
+    ``start``: a policy to refine (the supervised one), whose standard deviation is reset to
+    ``exp(cfg.start_log_std)`` so that EM searches near the latents the VAE encoder produces. From a random
+    start EM finds latents that reach the goals through the reference decoder but lie off the encoder's
+    manifold, where robot-specific decoders trained on consistent latents are undefined (measured: oracle
+    decoders of test robots then miss by 20-28 cm against 1.6-1.7 cm from the supervised policy).
+    """
     center, half = (jnp.asarray(b, jnp.float32) for b in box)
     execute = _executor(robot)
     phi = jnp.asarray(phi)
     opt = optax.adam(cfg.learning_rate)
     k_init, k_run = jax.random.split(key)
-    policy = init_policy(k_init)
+    policy = init_policy(k_init) if start is None else {
+        "mean": start["mean"], "log_std": jnp.full_like(start["log_std"], cfg.start_log_std)}
     state = opt.init(policy)
 
     @partial(jax.jit, donate_argnums=(0, 1))

@@ -1,0 +1,8 @@
+"""Evaluation: the paper's scenarios, reaching errors with 95% CIs, the reproduce pipeline and its report."""
+
+from armfleet.eval.metrics import mean_ci95, predict_many, reaching_errors
+from armfleet.eval.reproduce import PRESETS, ReproduceConfig, reproduce, summarize_scenario
+from armfleet.eval.scenarios import SCENARIOS, Split, labels, splits, test_robots
+
+__all__ = ["PRESETS", "SCENARIOS", "ReproduceConfig", "Split", "labels", "mean_ci95", "predict_many",
+           "reaching_errors", "reproduce", "splits", "summarize_scenario", "test_robots"]

@@ -1,0 +1,148 @@
+"""report.md and its figures (PNG) from results.json and the units' raw results."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+
+from armfleet.io import atomic_write_bytes, atomic_write_text
+
+ORDER = ("ours", "maml", "versa", "avi", "no_adapt", "oracle")
+COLORS = {"ours": "tab:green", "maml": "tab:blue", "versa": "tab:orange", "avi": "tab:purple",
+          "no_adapt": "tab:gray", "oracle": "black"}
+PLATFORM_COLORS = {"yumi": "tab:blue", "gen3": "tab:green", "panda": "tab:orange", "baxter": "tab:purple"}
+TITLES = {"a": "(a) train and test within each platform", "b": "(b) train on all platforms",
+          "c": "(c) leave one platform out", "d10": "(d) as (c), 10 robots of it added",
+          "d20": "(d) as (c), 20 robots of it added"}
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: Path) -> None:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    atomic_write_bytes(path, buf.getvalue())
+    _plt().close(fig)
+
+
+def bars(scenario: str, result: dict, path: Path) -> None:
+    """Fig. 3-6: mean reaching error and 95% CI per test robot and method."""
+    plt = _plt()
+    methods = [m for m in ORDER if m in result["methods"]]
+    robots = list(result["methods"][methods[0]]["per_robot"])
+    fig, ax = plt.subplots(figsize=(max(6, 0.9 * len(robots) * len(methods) / 3), 3.2))
+    width = 0.8 / len(methods)
+    for k, m in enumerate(methods):
+        pr = result["methods"][m]["per_robot"]
+        mean = np.array([pr[r]["mean_cm"] for r in robots])
+        lo = np.array([pr[r]["ci95_cm"][0] for r in robots])
+        hi = np.array([pr[r]["ci95_cm"][1] for r in robots])
+        ax.bar(np.arange(len(robots)) + (k - len(methods) / 2 + 0.5) * width, mean, width,
+               yerr=[mean - lo, hi - mean], capsize=2, label=m, color=COLORS[m])
+    ax.set_xticks(np.arange(len(robots)), robots)
+    ax.set_ylabel("reaching error (cm)")
+    ax.set_title(TITLES[scenario])
+    ax.legend(ncol=len(methods), fontsize=7, loc="upper left")
+    _save(fig, path)
+
+
+def latents(raw: dict, path: Path) -> bool:
+    """Fig. 7: means of z of the training robots by platform; (c): the excluded platform's test robots in red."""
+    panels = [(name, lat) for sc in ("b", "c") for name, lat in raw.get(sc, {}).get("ours", {}).get(
+        "latents", {}).items()]
+    if not panels:
+        return False
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(panels), figsize=(3.2 * len(panels), 3.0), squeeze=False)
+    for ax, (name, lat) in zip(axes[0], panels):
+        z = np.array(lat["train"])
+        for p in dict.fromkeys(lat["train_platforms"]):
+            sel = np.array(lat["train_platforms"]) == p
+            ax.scatter(z[sel, 0], z[sel, 1], s=8, color=PLATFORM_COLORS.get(p), label=p)
+        if name.startswith("c_"):
+            t = np.array(lat["test"])
+            ax.scatter(t[:, 0], t[:, 1], s=30, color="red", marker="x", label=f"test {name[2:]}")
+        ax.set_title(name, fontsize=9)
+        ax.legend(fontsize=6)
+    fig.suptitle("task latent z (means of q(z | 5 demonstrations)), model 'ours'", fontsize=9)
+    _save(fig, path)
+    return True
+
+
+def curves(raw: dict, path: Path) -> None:
+    """Training curves: outer loss per epoch (mean over the runs of a scenario)."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(raw), figsize=(3.2 * len(raw), 2.8), squeeze=False)
+    for ax, (scenario, methods) in zip(axes[0], raw.items()):
+        for m, res in methods.items():
+            loss = np.array(res["curve"], dtype=float)
+            ax.plot(loss.mean(axis=1) if loss.ndim == 2 else loss, label=m, color=COLORS[m])
+        ax.set_yscale("log")
+        ax.set_title(scenario)
+        ax.set_xlabel("epoch")
+        ax.legend(fontsize=6)
+    _save(fig, path)
+
+
+def verdicts(result: dict) -> list[str]:
+    """Plain statements: where ours wins or loses on average, and per robot whether the CIs overlap."""
+    methods = result["methods"]
+    if "ours" not in methods:
+        return []
+    ours = methods["ours"]
+    lines = []
+    for m in ("maml", "versa", "avi", "no_adapt"):
+        if m not in methods:
+            continue
+        other = methods[m]
+        word = "lower than" if ours["mean_cm"] < other["mean_cm"] else "**higher than (ours loses to)**"
+        overlap = [r for r, v in ours["per_robot"].items()
+                   if v["ci95_cm"][0] <= other["per_robot"][r]["ci95_cm"][1]
+                   and other["per_robot"][r]["ci95_cm"][0] <= v["ci95_cm"][1]]
+        lost = [r for r, v in ours["per_robot"].items() if v["mean_cm"] > other["per_robot"][r]["mean_cm"]]
+        line = f"- ours {ours['mean_cm']:.2f} cm is {word} {m} {other['mean_cm']:.2f} cm"
+        if lost:
+            line += f"; ours is worse on {', '.join(lost)}"
+        if overlap:
+            line += f"; within the confidence intervals on {', '.join(overlap)}"
+        lines.append(line + ".")
+    return lines
+
+
+def write_report(out: Path, results: dict, raw: dict) -> None:
+    figures = out / "figures"
+    md = ["# armfleet reproduction of Ghadirzadeh, Chen et al. (IROS 2021), Sec. V", "",
+          f"Preset `{results['preset']}`, commit `{results['commit']}`. Made by "
+          f"`armfleet reproduce --preset {results['preset']} --out {out.name}`.", "",
+          "Reaching error (cm): goal -> sub-policy -> alpha -> adapted decoder -> trajectory, executed on the test "
+          "robot (float64 FK at the last command), averaged over held-out goals; per robot the mean and 95% "
+          "confidence interval over the sampled policies (MAML, no-adaptation and oracle: one solution).", "",
+          f"Reference sub-policy (EM) error on the reference robot: {results['policy_reference_error_cm']:.3f} cm. "
+          f"Consistent-latent match distance: mean {1000 * results['match_distance_m']['mean']:.1f} mm, "
+          f"max {1000 * results['match_distance_m']['max']:.1f} mm.", ""]
+    for scenario, result in results["scenarios"].items():
+        methods = [m for m in ORDER if m in result["methods"]]
+        robots = list(result["methods"][methods[0]]["per_robot"])
+        md += [f"## {TITLES[scenario]}", "", "| method | mean | " + " | ".join(robots) + " |",
+               "|---|---|" + "---|" * len(robots)]
+        for m in methods:
+            pr = result["methods"][m]["per_robot"]
+            cells = [f"{pr[r]['mean_cm']:.2f} [{pr[r]['ci95_cm'][0]:.2f}, {pr[r]['ci95_cm'][1]:.2f}]" for r in robots]
+            md.append(f"| {m} | **{result['methods'][m]['mean_cm']:.2f}** | " + " | ".join(cells) + " |")
+        md += [""] + verdicts(result) + [""]
+        bars(scenario, result, figures / f"scenario_{scenario}.png")
+        md += [f"![{scenario}](figures/scenario_{scenario}.png)", ""]
+    if latents(raw, figures / "latents.png"):
+        md += ["## Task latent space (Fig. 7)", "", "![latents](figures/latents.png)", ""]
+    curves(raw, figures / "training_curves.png")
+    md += ["## Training curves", "", "![curves](figures/training_curves.png)", ""]
+    atomic_write_text(out / "report.md", "\n".join(md) + "\n")

@@ -1,0 +1,289 @@
+"""``armfleet reproduce``: the paper's evaluation (Sec. V) end to end, as resumable work units.
+
+Layout of the run directory::
+
+    data/                    the fleet dataset                      (unit: data)
+    vae/, policy/            reference VAE and EM sub-policy        (units: vae, policy)
+    units/baselines/         no-adaptation and oracle per test robot
+    units/<scenario>/<method>/   one vmapped training of all splits of the scenario, and its evaluation
+    results.json, report.md, figures/
+
+A unit is done when its ``eval.json`` (or checkpoint) exists; every file is written atomically, so an
+interrupted run resumes where it stopped and redoes nothing that finished. Each unit is a pure function of the
+config, its inputs and the seed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import subprocess
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from armfleet.checkpoint import load_checkpoint, read_config, save_checkpoint
+from armfleet.data import GenerateConfig, TargetConfig, generate, load_dataset, sample_targets, to_jsonable
+from armfleet.errors import ConfigError
+from armfleet.eval.metrics import mean_ci95, predict_many, reaching_errors
+from armfleet.eval.scenarios import SCENARIOS, labels, splits, stack_train_ids
+from armfleet.io import atomic_write_text, read_json
+from armfleet.meta import (METHODS, MethodConfig, Support, TaskData, TrainConfig, adapt_samples, consistent_latents,
+                           encode_task, init, meta_train_runs, train_oracle)
+from armfleet.models import VAEConfig, normalize, train_vae
+from armfleet.policy import PolicyConfig
+from armfleet.policy.reference import train_reference_policy
+from armfleet.policy.reference import load_policy, load_vae, reference_data, save_policy, save_vae
+from armfleet.policy.subpolicy import features, policy_mean
+from armfleet.robots.ik import robot_id
+
+
+@dataclasses.dataclass(frozen=True)
+class ReproduceConfig:
+    """One full evaluation. n_test: novel robots per platform; samples: sampled policies per robot (j);
+    held_out_goals: goals the reaching error is averaged over (never the demonstration goals)."""
+
+    data: GenerateConfig = GenerateConfig()
+    vae: VAEConfig = VAEConfig()
+    policy: PolicyConfig = PolicyConfig()
+    train: TrainConfig = TrainConfig()
+    methods: tuple[str, ...] = METHODS
+    scenarios: tuple[str, ...] = SCENARIOS
+    n_test: int = 3
+    shots: int = 5
+    samples: int = 20
+    held_out_goals: int = 100
+    oracle_steps: int = 3000
+    seed: int = 0
+
+    def __post_init__(self):
+        for m in self.methods:
+            if m not in METHODS:
+                raise ConfigError(f"unknown method {m!r}: choose from {', '.join(METHODS)}")
+        for s in self.scenarios:
+            if s not in SCENARIOS:
+                raise ConfigError(f"unknown scenario {s!r}: choose from {', '.join(SCENARIOS)}")
+        if self.shots != 5:
+            raise ConfigError("the meta-learners' encoder takes exactly 5 demonstrations (shots = 5)")
+
+
+PRESETS = {
+    # the paper: 400 robots, 200 targets, 1000 epochs, 3 novel robots per platform, 20 policies
+    "paper": ReproduceConfig(),
+    # under 3 minutes on 2 cores: 4 x 24 robots (d20 needs 20 besides the novel ones), 60 targets,
+    # 150 epochs at meta-batch 8 and learning rate 1e-3, 2 novel robots per platform
+    "quick": ReproduceConfig(
+        data=GenerateConfig(per_platform=24, targets=TargetConfig(count=60)),
+        vae=VAEConfig(steps=3000),
+        policy=PolicyConfig(iterations=150),
+        train=TrainConfig(epochs=150, meta_batch=8, learning_rate=1e-3),
+        n_test=2, held_out_goals=50, oracle_steps=1500,
+    ),
+}
+
+
+def _commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                              cwd=Path(__file__).parent, timeout=5).stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+class Run:
+    """The state of one run directory; each ``unit_*`` method is idempotent."""
+
+    def __init__(self, out: Path, cfg: ReproduceConfig, progress=None, log=None):
+        self.out, self.cfg = Path(out), cfg
+        self.progress = progress or (lambda *a: None)
+        self.log = log or (lambda msg: None)
+        self.key = jax.random.PRNGKey(cfg.seed)
+        self.out.mkdir(parents=True, exist_ok=True)
+        stored = self.out / "config.json"
+        mine = to_jsonable(cfg)
+        if stored.exists() and read_json(stored, what="run config") != mine:
+            raise ConfigError(f"{str(self.out)!r} holds a run of another config: pick a new --out or delete it")
+        atomic_write_text(stored, json.dumps(mine, indent=1) + "\n")
+
+    # ------------------------------------------------------------ shared inputs
+    def unit_data(self):
+        path = self.out / "data"
+        if not (path / "manifest.json").exists():
+            self.log("generating the dataset")
+            generate(dataclasses.replace(self.cfg.data, seed=self.cfg.seed), progress=self.progress).save(path)
+        else:
+            self.log("dataset: done, skipped")
+        self.ds = load_dataset(path)
+
+    def unit_reference(self):
+        vae_dir, pol_dir = self.out / "vae", self.out / "policy"
+        if not (vae_dir / "config.json").exists():
+            self.log("training the reference VAE")
+            ref = reference_data(self.ds.targets, seed=self.cfg.seed)
+            save_vae(vae_dir, train_vae(ref.tau, key=jax.random.fold_in(self.key, 10), cfg=self.cfg.vae), ref,
+                     self.cfg.vae)
+        self.vae, self.ref = load_vae(vae_dir)
+        box = self._box()
+        if not (pol_dir / "config.json").exists():
+            self.log("training the sub-policy (supervised start, EM refinement)")
+            curve = []
+            policy = train_reference_policy(self.vae, self.ref, box, key=jax.random.fold_in(self.key, 11),
+                                            cfg=self.cfg.policy, log=lambda m: curve.append(m["mean_reward_m"]))
+            save_policy(pol_dir, policy, config={"policy": to_jsonable(self.cfg.policy), "curve": curve})
+        self.policy, _ = load_policy(pol_dir)
+        alpha, self.match = consistent_latents(self.ds.end_positions, self.ref.end_positions, self.ref.tau, self.vae)
+        tau = np.stack([normalize(r, self.ds.trajectories[i]) for i, r in enumerate(self.ds.robots)])
+        self.data = TaskData(alpha, tau, self.ds.valid.astype(np.float32))
+        self.goals = sample_targets(TargetConfig(count=self.cfg.held_out_goals, center=tuple(box[0]),
+                                                 half_extents=tuple(box[1])), key=jax.random.fold_in(self.key, 12))
+        center, half = (jnp.asarray(b, jnp.float32) for b in box)
+        self.goal_alpha = np.asarray(policy_mean(self.policy, features(jnp.asarray(self.goals, jnp.float32),
+                                                                       center, half)))
+        self.labels = labels(self.ds.robots, self.cfg.n_test)
+
+    def _box(self):
+        t = self.cfg.data.targets
+        return np.asarray(t.center), np.asarray(t.half_extents)
+
+    def support(self, r: int) -> Support:
+        """The 5 demonstrations of test robot r: valid trajectories drawn with the robot's own key."""
+        valid = np.flatnonzero(self.ds.valid[r])
+        k = jax.random.fold_in(jax.random.fold_in(self.key, 13), robot_id(self.ds.robots[r]))
+        pick = np.asarray(jax.random.choice(k, valid, (self.cfg.shots,), replace=False))
+        return Support(jnp.asarray(self.data.alpha[r, pick], jnp.float32),
+                       jnp.asarray(self.data.tau[r, pick], jnp.float32))
+
+    def _errors_cm(self, r: int, traj_norm) -> list[float]:
+        errs = reaching_errors(self.ds.robots[r], traj_norm, self.goals)  # (S, G)
+        return (100 * errs.mean(axis=-1)).tolist()
+
+    # ------------------------------------------------------------ baselines
+    def unit_baselines(self):
+        path = self.out / "units" / "baselines" / "eval.json"
+        if path.exists():
+            self.log("baselines: done, skipped")
+            return read_json(path, what="unit result")
+        self.log("baselines: no adaptation and oracle")
+        result = {"no_adapt": {}, "oracle": {}}
+        ref_traj = predict_many({}, jnp.asarray(self.vae["decoder"])[None], self.goal_alpha, MethodConfig("avi"))
+        for r, label in self.labels.items():
+            result["no_adapt"][label] = self._errors_cm(r, ref_traj)
+            phi = train_oracle(self.data.alpha[r], self.data.tau[r], self.data.valid[r],
+                               key=jax.random.fold_in(self.key, robot_id(self.ds.robots[r])),
+                               steps=self.cfg.oracle_steps)
+            result["oracle"][label] = self._errors_cm(r, predict_many({}, phi[None], self.goal_alpha,
+                                                                      MethodConfig("avi")))
+        atomic_write_text(path, json.dumps(result) + "\n")
+        return result
+
+    # ------------------------------------------------------------ meta-learners
+    def unit_method(self, scenario: str, method: str):
+        unit = self.out / "units" / scenario / method
+        if (unit / "eval.json").exists():
+            self.log(f"{scenario}/{method}: done, skipped")
+            return read_json(unit / "eval.json", what="unit result")
+        split_list = splits(self.ds.robots, scenario, self.cfg.n_test)
+        ids = stack_train_ids(split_list)
+        mcfg = MethodConfig(method=method)
+        ck = unit / "model"
+        keys = jax.vmap(lambda s: jax.random.fold_in(jax.random.fold_in(self.key, 20), s))(jnp.arange(len(ids)))
+        template = jax.vmap(lambda k: init(k, mcfg))(keys)
+        if (ck / "config.json").exists() and read_config(ck, kind="meta-runs").get("epochs") == self.cfg.train.epochs:
+            params = jax.tree_util.tree_map(jnp.asarray, load_checkpoint(ck, template, kind="meta-runs"))
+            curve = [json.loads(line) for line in (ck / "metrics.jsonl").read_text().splitlines()]
+        else:
+            self.log(f"{scenario}/{method}: training {len(ids)} run(s) on {ids.shape[1]} robots each")
+            curve = []
+            params = meta_train_runs(mcfg, self.cfg.train, self.data, ids, keys=keys, log=curve.append)
+            save_checkpoint(ck, params, kind="meta-runs",
+                            config={"method": to_jsonable(mcfg), "train": to_jsonable(self.cfg.train),
+                                    "epochs": self.cfg.train.epochs, "splits": [s.name for s in split_list]},
+                            files={"metrics.jsonl": "\n".join(json.dumps(c) for c in curve) + "\n"})
+        result = {"per_robot": {}, "curve": [c["loss"] for c in curve], "latents": {}}
+        for s, split in enumerate(split_list):
+            p = jax.tree_util.tree_map(lambda a: a[s], params)
+            for r in split.test:
+                sup = self.support(r)
+                k = jax.random.fold_in(jax.random.fold_in(self.key, 30), robot_id(self.ds.robots[r]))
+                n = 1 if method == "maml" else self.cfg.samples
+                states, losses = adapt_samples(p, sup, k, mcfg, n)
+                traj = predict_many(p, states, self.goal_alpha, mcfg)
+                result["per_robot"][self.labels[r]] = {
+                    "per_policy_cm": self._errors_cm(r, traj),
+                    "best_support_cm": self._errors_cm(r, traj[int(np.argmin(np.asarray(losses)))][None])[0],
+                }
+            if method in ("ours", "versa", "avi"):
+                result["latents"][split.name] = self._latents(p, split)
+        atomic_write_text(unit / "eval.json", json.dumps(result) + "\n")
+        return result
+
+    def _latents(self, params, split):
+        """Means of z for every training robot and every test robot of the split (Fig. 7)."""
+        def z(r):
+            return np.asarray(encode_task(params, self.support(r))[0]).tolist()
+
+        return {"train": [z(r) for r in split.train], "train_platforms": [self.ds.robots[r].platform
+                                                                          for r in split.train],
+                "test": [z(r) for r in split.test], "test_platforms": [self.ds.robots[r].platform
+                                                                       for r in split.test]}
+
+
+def summarize_scenario(unit_results: dict, baselines: dict, test_labels: list[str]) -> dict:
+    """{"methods": {method: {"mean_cm", "per_robot": {label: {"mean_cm", "ci95_cm"}}}}} for one scenario."""
+    methods = {}
+    for method, res in unit_results.items():
+        per_robot = {}
+        for label in test_labels:
+            m, lo, hi = mean_ci95(res["per_robot"][label]["per_policy_cm"])
+            per_robot[label] = {"mean_cm": m, "ci95_cm": [lo, hi],
+                                "best_support_cm": res["per_robot"][label]["best_support_cm"]}
+        methods[method] = {"mean_cm": float(np.mean([v["mean_cm"] for v in per_robot.values()])),
+                           "per_robot": per_robot}
+    for name in ("no_adapt", "oracle"):
+        per_robot = {}
+        for label in test_labels:
+            m, lo, hi = mean_ci95(baselines[name][label])
+            per_robot[label] = {"mean_cm": m, "ci95_cm": [lo, hi]}
+        methods[name] = {"mean_cm": float(np.mean([v["mean_cm"] for v in per_robot.values()])),
+                         "per_robot": per_robot}
+    return {"methods": methods}
+
+
+def reproduce(out: Path, cfg: ReproduceConfig, *, preset: str, progress=None, log=None) -> dict:
+    """Run (or resume) every unit and write results.json, report.md and the figures."""
+    from armfleet.eval.report import write_report
+
+    run = Run(out, cfg, progress=progress, log=log)
+    total = 3 + len(cfg.scenarios) * len(cfg.methods)
+    done = 0
+
+    def tick(name):
+        nonlocal done
+        done += 1
+        run.progress("run", done, total, f"run: {name} done")
+
+    run.unit_data()
+    tick("data")
+    run.unit_reference()
+    tick("reference")
+    baselines = run.unit_baselines()
+    tick("baselines")
+    scenarios, raw = {}, {}
+    for scenario in cfg.scenarios:
+        raw[scenario] = {}
+        for method in cfg.methods:
+            raw[scenario][method] = run.unit_method(scenario, method)
+            tick(f"{scenario}/{method}")
+        test_labels = [run.labels[r] for s in splits(run.ds.robots, scenario, cfg.n_test) for r in s.test]
+        scenarios[scenario] = summarize_scenario(raw[scenario], baselines, test_labels)
+    results = {"preset": preset, "commit": _commit(), "config": to_jsonable(cfg), "scenarios": scenarios,
+               "policy_reference_error_cm": float(100 * reaching_errors(
+                   run.ref.robot, predict_many({}, jnp.asarray(run.vae["decoder"])[None], run.goal_alpha,
+                                               MethodConfig("avi")), run.goals).mean()),
+               "match_distance_m": {"mean": float(run.match[run.ds.valid].mean()),
+                                    "max": float(run.match[run.ds.valid].max())}}
+    atomic_write_text(Path(out) / "results.json", json.dumps(results, indent=1) + "\n")
+    write_report(Path(out), results, raw)
+    return results
