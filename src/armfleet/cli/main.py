@@ -6,17 +6,26 @@ import sys
 
 import tyro
 
+from armfleet.cli.adapt import Act, Adapt, ImportRobot, Simulate
 from armfleet.cli.generate import Generate
 from armfleet.cli.reproduce import Reproduce
 from armfleet.cli.train import MetaTrain, TrainPolicy, TrainVAE
 from armfleet.errors import ArmfleetError
 
 COMMANDS = {"generate": Generate, "train-vae": TrainVAE, "train-policy": TrainPolicy, "meta-train": MetaTrain,
-            "reproduce": Reproduce}
+            "reproduce": Reproduce, "adapt": Adapt, "act": Act, "simulate": Simulate}
+
+
+ROBOTS = {"import": ImportRobot}
 
 
 def main(argv: list[str] | None = None) -> int:
-    command = tyro.extras.subcommand_cli_from_dict(COMMANDS, args=argv, prog="armfleet")
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["robots"]:
+        command = tyro.extras.subcommand_cli_from_dict(ROBOTS, args=argv[1:], prog="armfleet robots")
+    else:
+        command = tyro.extras.subcommand_cli_from_dict({**COMMANDS, "robots": ImportRobot}, args=argv,
+                                                       prog="armfleet")
     try:
         command.run()
     except ArmfleetError as exc:

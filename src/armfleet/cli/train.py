@@ -19,7 +19,8 @@ from armfleet.errors import ConfigError
 from armfleet.meta import METHODS, MethodConfig, TaskData, TrainConfig, consistent_latents, meta_train
 from armfleet.models import VAEConfig, encode, normalize, train_vae
 from armfleet.policy import PolicyConfig, reaching_errors
-from armfleet.policy.reference import load_vae, reference_data, save_policy, save_vae, train_reference_policy
+from armfleet.policy.reference import (REFERENCE_TARGETS, load_policy, load_vae, reference_data, save_policy,
+                                       save_vae, train_reference_policy)
 from armfleet.robots import PLATFORMS
 
 
@@ -49,12 +50,15 @@ class TrainVAE:
     data: Path
     out: Path
     reference: Literal["yumi", "gen3", "panda", "baxter"] = "yumi"
+    reference_targets: int = REFERENCE_TARGETS
+    """extra goals for the reference robot besides the dataset's (a dense reference, see policy/reference.py)"""
     steps: int = VAEConfig.steps
     seed: int = 0
 
     def run(self) -> None:
         ds = load_dataset(self.data)
-        ref = reference_data(ds.targets, platform=self.reference, seed=self.seed)
+        ref = reference_data(ds.targets, platform=self.reference, seed=self.seed, box=_box(ds),
+                             extra=self.reference_targets)
         cfg = VAEConfig(steps=self.steps)
         with progress_bar() as update:
             log = MetricsLog(update, "VAE", cfg.steps, "step")
@@ -130,9 +134,12 @@ class MetaTrain:
     data: Path
     vae: Path
     out: Path
+    policy: Path | None = None
+    """sub-policy directory (train-policy) recorded in the model, so `armfleet adapt` can use it"""
     train_robots: str = "all"
     epochs: int = TrainConfig.epochs
     meta_batch: int = TrainConfig.meta_batch
+    learning_rate: float = TrainConfig.learning_rate
     seed: int = 0
 
     def run(self) -> None:
@@ -142,13 +149,27 @@ class MetaTrain:
         data, dist = task_data(ds, vae, ref)
         ids = select_robots(ds, self.train_robots)
         method = MethodConfig(method=self.method)
-        cfg = TrainConfig(epochs=self.epochs, meta_batch=self.meta_batch)
+        cfg = TrainConfig(epochs=self.epochs, meta_batch=self.meta_batch, learning_rate=self.learning_rate)
         start = time.perf_counter()
         with progress_bar() as update:
             log = MetricsLog(update, f"meta-train {self.method}", cfg.epochs, "epoch")
             params = meta_train(method, cfg, data, ids, key=jax.random.PRNGKey(self.seed), log=log)
         seconds = time.perf_counter() - start
+        latents = None
+        if self.method != "maml":  # the task latents of the training robots, for out-of-distribution warnings
+            from armfleet.meta import Support, encode_task
+
+            latents = []
+            for i in ids:
+                s = np.flatnonzero(ds.valid[i])[:5]
+                support = Support(jnp.asarray(data.alpha[i, s], jnp.float32), jnp.asarray(data.tau[i, s], jnp.float32))
+                latents.append(np.asarray(encode_task(params, support)[0]).tolist())
+        if self.policy is not None:
+            load_policy(self.policy)  # fail now, not at `adapt`, if it is not a policy
         config = {"method": to_jsonable(method), "train": to_jsonable(cfg), "seed": self.seed,
+                  "vae_dir": str(Path(self.vae).resolve()),
+                  "policy_dir": str(Path(self.policy).resolve()) if self.policy else None,
+                  "targets": ds.manifest["config"]["targets"], "train_latents": latents,
                   "train_robots": [ds.robots[i].name for i in ids], "seconds": seconds,
                   "match_distance_m": {"mean": float(dist[ds.valid].mean()), "max": float(dist[ds.valid].max())}}
         save_checkpoint(self.out, params, kind="meta", config=config, files={"metrics.jsonl": log.text()})

@@ -56,6 +56,7 @@ class ReproduceConfig:
     samples: int = 20
     held_out_goals: int = 100
     oracle_steps: int = 3000
+    reference_targets: int = 1000
     seed: int = 0
 
     def __post_init__(self):
@@ -70,16 +71,19 @@ class ReproduceConfig:
 
 
 PRESETS = {
-    # the paper: 400 robots, 200 targets, 1000 epochs, 3 novel robots per platform, 20 policies
-    "paper": ReproduceConfig(),
-    # under 3 minutes on 2 cores: 4 x 24 robots (d20 needs 20 besides the novel ones), 60 targets,
-    # 150 epochs at meta-batch 8 and learning rate 1e-3, 2 novel robots per platform
+    # the paper: 400 robots, 200 targets, 1000 epochs, 3 novel robots per platform, 20 policies; one measured
+    # deviation: Adam 1e-3, not 1e-4 (at 1e-4 the training-query loss of scenario (b) was still falling at epoch
+    # 1000: 0.0307 against 0.0235 at 1e-3; chosen on the training loss only, never on test robots)
+    "paper": ReproduceConfig(train=TrainConfig(learning_rate=1e-3)),
+    # under 3 minutes on 2 cores: 4 x 24 robots (d20 needs 20 besides the novel ones), 60 targets, 500 extra
+    # reference targets, 150 epochs at meta-batch 8 and learning rate 1e-3, 2 novel robots per platform: a
+    # smoke run of the whole protocol, far too short a training for the paper's numbers
     "quick": ReproduceConfig(
         data=GenerateConfig(per_platform=24, targets=TargetConfig(count=60)),
-        vae=VAEConfig(steps=3000),
+        vae=VAEConfig(steps=2000),
         policy=PolicyConfig(iterations=150),
         train=TrainConfig(epochs=150, meta_batch=8, learning_rate=1e-3),
-        n_test=2, held_out_goals=50, oracle_steps=1500,
+        n_test=2, held_out_goals=50, oracle_steps=1500, reference_targets=500,
     ),
 }
 
@@ -121,7 +125,8 @@ class Run:
         vae_dir, pol_dir = self.out / "vae", self.out / "policy"
         if not (vae_dir / "config.json").exists():
             self.log("training the reference VAE")
-            ref = reference_data(self.ds.targets, seed=self.cfg.seed)
+            ref = reference_data(self.ds.targets, seed=self.cfg.seed, box=self._box(),
+                                 extra=self.cfg.reference_targets)
             save_vae(vae_dir, train_vae(ref.tau, key=jax.random.fold_in(self.key, 10), cfg=self.cfg.vae), ref,
                      self.cfg.vae)
         self.vae, self.ref = load_vae(vae_dir)

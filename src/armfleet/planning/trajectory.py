@@ -76,4 +76,36 @@ def commands(waypoints, cfg: TrajectoryConfig, xp=np):
     return sample_path(waypoints, cfg.command_times(), xp)
 
 
-__all__ = ["TrajectoryConfig", "check_path", "commands", "min_jerk", "sample_path", "straight_commands"]
+__all__ = ["TrajectoryConfig", "check_commands", "check_path", "commands", "min_jerk", "sample_path",
+           "straight_commands"]
+
+
+def check_commands(robot, commands_q, model, *, duration: float, dense: int = 8, boxes=()) -> str | None:
+    """Why the executed motion home -> ``commands_q`` (steps, 7) is invalid, or None.
+
+    The commands are sent at equal intervals over ``duration`` seconds and a position controller moves
+    linearly between them: positions must stay within limits, speeds (|dq| / dt) within the velocity limits,
+    and the interpolated postures (``dense`` per interval) free of table, self and obstacle collisions.
+    """
+    from armfleet.planning.collision import REASONS
+
+    path = np.concatenate([robot.home[None], commands_q])
+    dt = duration / (len(path) - 1)
+    if np.any(commands_q < robot.lower - 1e-9) or np.any(commands_q > robot.upper + 1e-9):
+        step, joint = np.argwhere((commands_q < robot.lower - 1e-9) | (commands_q > robot.upper + 1e-9))[0]
+        return f"joint {joint + 1} leaves its limits at command {step + 1}"
+    speed = np.abs(np.diff(path, axis=0)) / dt / robot.velocity
+    if speed.max() > 1.0:
+        step, joint = np.unravel_index(np.argmax(speed), speed.shape)
+        return (f"joint {joint + 1} would move at {speed.max():.2f}x its velocity limit before command {step + 1}"
+                f" (give a longer --duration)")
+    u = np.linspace(0.0, 1.0, dense, endpoint=False)[1:]
+    samples = np.concatenate([path[:-1, None] + u[:, None] * np.diff(path, axis=0)[:, None], path[1:, None]],
+                             axis=1).reshape(-1, 7)
+    from armfleet.planning.collision import OK, posture_reasons
+    from armfleet.robots.kinematics import chain_frames
+
+    codes = posture_reasons(chain_frames(robot.kin_params(), samples).points, model, boxes, np)
+    if np.any(codes != OK):
+        return REASONS[int(codes[np.argmax(codes != OK)])].replace("_", " ")
+    return None

@@ -10,6 +10,7 @@ import numpy as np
 
 from armfleet.checkpoint import load_checkpoint, read_config, save_checkpoint
 from armfleet.data.generate import GenerateConfig, plan_robots
+from armfleet.data.targets import TargetConfig, sample_targets
 from armfleet.models.normalize import normalize
 from armfleet.models.vae import VAEConfig, init_vae
 from armfleet.policy.subpolicy import init_policy
@@ -27,10 +28,32 @@ class Reference:
     targets: np.ndarray
 
 
-def reference_data(targets, *, platform: str = "yumi", seed: int = 0) -> Reference:
-    """Trajectories of the nominal robot of ``platform`` to ``targets`` (N, 3), valid ones only."""
+#: extra reference targets drawn in the workspace besides the dataset's own
+REFERENCE_TARGETS = 1000
+
+
+def reference_data(targets, *, platform: str = "yumi", seed: int = 0, box=None,
+                   extra: int = REFERENCE_TARGETS) -> Reference:
+    """Trajectories of the nominal robot of ``platform`` to ``targets`` (N, 3) and to ``extra`` more goals drawn
+    uniformly in ``box`` (centre, half extents; default the dataset's), valid ones only.
+
+    The reference robot is simulated, so its dataset can be dense at no cost: consistent latents (Sec. IV-D)
+    match a demonstration to the reference trajectory with the nearest end state, so the spacing of the
+    reference end states bounds how well a demonstration recorded at an arbitrary goal is labelled (measured:
+    100 reference targets in the default box left a demonstration 3.6 cm from its nearest match). The dataset's
+    own targets come first, so fleet trajectories match exactly.
+    """
+    targets = np.asarray(targets, dtype=np.float64)
+    if extra > 0:
+        if box is None:
+            cfg = TargetConfig()
+            box = (np.asarray(cfg.center), np.asarray(cfg.half_extents))
+        more = sample_targets(TargetConfig(count=extra, center=tuple(map(float, box[0])),
+                                           half_extents=tuple(map(float, box[1]))),
+                              key=jax.random.fold_in(jax.random.PRNGKey(seed), 99))
+        targets = np.concatenate([targets, more])
     robot = load(platform)
-    arrays = plan_robots([robot], np.asarray(targets), GenerateConfig(platforms=(platform,), seed=seed))
+    arrays = plan_robots([robot], targets, GenerateConfig(platforms=(platform,), seed=seed))
     valid = arrays["valid"][0]
     return Reference(robot, normalize(robot, arrays["trajectories"][0][valid]), arrays["end_positions"][0][valid],
                      np.asarray(targets)[valid])

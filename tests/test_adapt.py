@@ -1,0 +1,260 @@
+"""A user's own robot: URDF import, adaptation from 5 demonstrations, checked trajectories, MuJoCo playback."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from armfleet.errors import ConfigError, FileFormatError, NonFiniteError, ShapeError, UnitsError
+from armfleet.robots import load
+from armfleet.robots.importer import import_robot
+
+ARMFLEET = str(Path(sys.executable).with_name("armfleet"))
+PANDA_HOME = load("panda").home
+
+
+def modified_panda_urdf(path: Path) -> None:
+    """The official Panda chain with links 8% longer (upper arm) / 5% shorter (forearm) and joint 7's axis
+    tilted by 0.1 rad, written as a URDF with a fixed flange and a fixed tool joint."""
+    nominal = load("panda")
+    scale = np.array([1.0, 1.0, 1.08, 1.0, 0.95, 1.0, 1.0])
+    axes = nominal.axes.copy()
+    axes[6] = [np.sin(0.1), 0.0, np.cos(0.1)]
+    lines = ['<?xml version="1.0"?>', '<robot name="my_panda">', '<link name="panda_link0"/>']
+    parent = "panda_link0"
+    for i in range(7):
+        xyz = " ".join(repr(float(v)) for v in nominal.origin_xyz[i] * scale[i])
+        rpy = " ".join(repr(float(v)) for v in nominal.origin_rpy[i])
+        axis = " ".join(repr(float(v)) for v in axes[i])
+        lines += [f'<link name="panda_link{i + 1}"/>',
+                  f'<joint name="panda_joint{i + 1}" type="revolute"><parent link="{parent}"/>'
+                  f'<child link="panda_link{i + 1}"/><origin xyz="{xyz}" rpy="{rpy}"/><axis xyz="{axis}"/>'
+                  f'<limit lower="{nominal.lower[i]}" upper="{nominal.upper[i]}" effort="87" '
+                  f'velocity="{nominal.velocity[i]}"/></joint>']
+        parent = f"panda_link{i + 1}"
+    lines += ['<link name="flange"/>', '<joint name="flange_joint" type="fixed"><parent link="panda_link7"/>'
+              '<child link="flange"/><origin xyz="0 0 0.06" rpy="0 0 0"/></joint>',
+              '<link name="tool"/>', '<joint name="tool_joint" type="fixed"><parent link="flange"/>'
+              '<child link="tool"/><origin xyz="0 0 0.047" rpy="0 0 0.3"/></joint>', '</robot>']
+    path.write_text("\n".join(lines))
+
+
+class PinArm:
+    """An independent FK and IK of the URDF (pinocchio, damped least squares)."""
+
+    def __init__(self, urdf: Path):
+        self.model = pin.buildModelFromUrdf(str(urdf))
+        self.data = self.model.createData()
+        self.tool = self.model.getFrameId("tool")
+
+    def fk(self, q):
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, float))
+        return self.data.oMf[self.tool].translation.copy()
+
+    def ik(self, target, q0):
+        q = np.array(q0, float)
+        for _ in range(300):
+            err = target - self.fk(q)
+            if np.linalg.norm(err) < 1e-5:
+                break
+            pin.computeJointJacobians(self.model, self.data, q)
+            jac = pin.getFrameJacobian(self.model, self.data, self.tool, pin.LOCAL_WORLD_ALIGNED)[:3]
+            q += jac.T @ np.linalg.solve(jac @ jac.T + 1e-4 * np.eye(3), err) + 0.1 * (np.eye(7) - np.linalg.pinv(
+                jac) @ jac) @ (q0 - q)
+            q = np.clip(q, self.model.lowerPositionLimit, self.model.upperPositionLimit)
+        return q
+
+
+def min_jerk_demo(home, goal):
+    t = np.arange(1, 15) / 14
+    s = t**3 * (10 - 15 * t + 6 * t * t)
+    return home + s[:, None] * (goal - home)
+
+
+@pytest.fixture(scope="module")
+def trained_model(tmp_path_factory):
+    """A small meta-model from the CLI: YuMi and Panda variants, VAE, EM sub-policy, ours."""
+    d = tmp_path_factory.mktemp("model")
+
+    def cli(*args):
+        run = subprocess.run([ARMFLEET, *map(str, args)], capture_output=True, text=True)
+        assert run.returncode == 0, run.stderr[-2000:]
+        return run
+
+    cli("generate", "--out", d / "data", "--platforms", "yumi,panda", "--per-platform", "20", "--targets", "100")
+    cli("train-vae", "--data", d / "data", "--out", d / "vae")
+    cli("train-policy", "--data", d / "data", "--vae", d / "vae", "--out", d / "policy")
+    cli("meta-train", "--method", "ours", "--data", d / "data", "--vae", d / "vae", "--policy", d / "policy",
+        "--out", d / "ours", "--epochs", "1000", "--meta-batch", "8", "--learning-rate", "1e-3")
+    return d
+
+
+@pytest.fixture(scope="module")
+def my_robot(tmp_path_factory):
+    d = tmp_path_factory.mktemp("robot")
+    modified_panda_urdf(d / "my_panda.urdf")
+    run = subprocess.run([ARMFLEET, "robots", "import", d / "my_panda.urdf", "--base-link", "panda_link0",
+                          "--tip-link", "tool", "--home", *map(str, PANDA_HOME), "--out", d / "robot.json"],
+                         capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    return d
+
+
+def test_import_matches_pinocchio(my_robot, rng):
+    from armfleet.robots import Robot
+
+    robot = Robot.load(my_robot / "robot.json")
+    arm = PinArm(my_robot / "my_panda.urdf")
+    for q in rng.uniform(robot.lower, robot.upper, (50, 7)):
+        np.testing.assert_allclose(robot.fk(q), arm.fk(q), atol=1e-9)
+    assert robot.axes[6][0] == pytest.approx(np.sin(0.1))
+
+
+def test_end_to_end_adapt_and_act(trained_model, my_robot, tmp_path, rng):
+    arm = PinArm(my_robot / "my_panda.urdf")
+    home = PANDA_HOME
+    demo_goals = np.array([0.45, 0.0, 0.25]) + rng.uniform(-1, 1, (5, 3)) * [0.08, 0.1, 0.06]
+    demos = np.stack([min_jerk_demo(home, arm.ik(g, home)) for g in demo_goals])
+    np.savez(tmp_path / "demos.npz", joints=demos, end_positions=np.stack([arm.fk(d[-1]) for d in demos]))
+    run = subprocess.run([ARMFLEET, "adapt", "--model", trained_model / "ours", "--robot", my_robot / "robot.json",
+                          "--demos", tmp_path / "demos.npz", "--out", tmp_path / "adapted"], capture_output=True,
+                         text=True)
+    assert run.returncode == 0, run.stderr[-2000:]
+    summary = json.loads((tmp_path / "adapted" / "summary.json").read_text())
+    assert len(summary["per_demo"]) == 5 and summary["end_spread_m"] >= 0
+    goals = np.array([0.45, 0.0, 0.25]) + rng.uniform(-1, 1, (20, 3)) * [0.08, 0.1, 0.06]
+    np.savetxt(tmp_path / "goals.csv", goals, delimiter=",")
+    act = subprocess.run([ARMFLEET, "act", "--policy", tmp_path / "adapted", "--goals", tmp_path / "goals.csv",
+                          "--out", tmp_path / "traj.npz"], capture_output=True, text=True)
+    assert act.returncode == 0, act.stderr[-2000:]
+    with np.load(tmp_path / "traj.npz") as npz:
+        joints = npz["joints"]
+        predicted = npz["predicted_end_positions"]
+    assert joints.shape == (20, 14, 7)
+    reached = np.stack([arm.fk(q[-1]) for q in joints])
+    np.testing.assert_allclose(reached, predicted, atol=1e-9)  # our FK of the output == pinocchio's
+    error = np.linalg.norm(reached - goals, axis=-1)
+    # No-adaptation reference: the same sub-policy through the reference robot's decoder, executed on this arm.
+    from armfleet.eval.metrics import predict_many
+    from armfleet.meta import MethodConfig
+    from armfleet.models import denormalize
+    from armfleet.policy.adapted import load_model
+    from armfleet.policy.subpolicy import features, policy_mean
+    from armfleet.robots import Robot
+    import jax.numpy as jnp
+
+    model = load_model(trained_model / "ours")
+    robot = Robot.load(my_robot / "robot.json")
+    center, half = (jnp.asarray(b, jnp.float32) for b in model.box)
+    alpha = np.asarray(policy_mean(model.policy, features(jnp.asarray(goals, jnp.float32), center, half)))
+    ref_q = denormalize(robot, predict_many({}, jnp.asarray(model.vae["decoder"])[None], alpha,
+                                            MethodConfig("avi"))[0])
+    no_adapt = np.linalg.norm(np.stack([arm.fk(np.clip(q[-1], robot.lower, robot.upper)) for q in ref_q]) - goals,
+                              axis=-1)
+    # Threshold: 4 cm mean. The workspace box is 20 x 24 x 16 cm; the model is small (40 robots, 300 epochs)
+    # and this arm is off the training distribution (a tilted axis no training robot has), so we ask for
+    # reaches well inside the box's scale and clearly better than not adapting.
+    assert error.mean() < 0.04, (error.mean(), no_adapt.mean())
+    assert error.mean() < no_adapt.mean()
+    sim = subprocess.run([ARMFLEET, "simulate", "--robot", my_robot / "robot.json", "--trajectory",
+                          tmp_path / "traj.npz", "--video", tmp_path / "play.gif"], capture_output=True, text=True)
+    assert sim.returncode == 0, sim.stderr[-2000:]
+    assert (tmp_path / "play.gif").read_bytes()[:3] == b"GIF" and (tmp_path / "play.png").exists()
+    finals = np.array([[float(v) for v in line.split("[")[1].split("]")[0].split(",")]
+                       for line in sim.stdout.splitlines() if line.startswith("trajectory")])
+    np.testing.assert_allclose(finals, reached, atol=5e-3)  # MuJoCo tracks the commands to a few mm
+
+
+def _cli(*args):
+    return subprocess.run([ARMFLEET, *map(str, args)], capture_output=True, text=True)
+
+
+def _one_line_error(run, needle):
+    assert run.returncode == 2, run.stderr[-1500:]
+    last = run.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: ") and needle in last, last
+    assert "Traceback" not in run.stderr
+
+
+def test_bad_urdfs(tmp_path):
+    modified_panda_urdf(tmp_path / "ok.urdf")
+    text = (tmp_path / "ok.urdf").read_text()
+    (tmp_path / "prismatic.urdf").write_text(text.replace('name="panda_joint3" type="revolute"',
+                                                          'name="panda_joint3" type="prismatic"'))
+    (tmp_path / "broken.urdf").write_text(text[:200])
+    out = tmp_path / "r.json"
+    _one_line_error(_cli("robots", "import", tmp_path / "prismatic.urdf", "--base-link", "panda_link0", "--tip-link",
+                         "tool", "--out", out), "prismatic")
+    _one_line_error(_cli("robots", "import", tmp_path / "ok.urdf", "--base-link", "panda_link0", "--tip-link",
+                         "panda_link6", "--out", out), "6 actuated joints")
+    _one_line_error(_cli("robots", "import", tmp_path / "ok.urdf", "--base-link", "panda_link0", "--tip-link",
+                         "hand", "--out", out), "'hand'")
+    _one_line_error(_cli("robots", "import", tmp_path / "broken.urdf", "--base-link", "panda_link0", "--tip-link",
+                         "tool", "--out", out), "cannot read URDF")
+    assert not out.exists()
+
+
+def test_bad_demonstrations(my_robot, tmp_path):
+    from armfleet.data.demos import load_demos
+    from armfleet.robots import Robot
+
+    robot = Robot.load(my_robot / "robot.json")
+    good = np.stack([min_jerk_demo(robot.home, robot.home + 0.2)] * 5)
+    cases = {
+        "joints6": (good[..., :6], ShapeError, "K x T x 7"),
+        "nan": (np.where(np.arange(7) == 2, np.nan, good), NonFiniteError, "NaN"),
+        "degrees": (np.rad2deg(good), UnitsError, "radians"),
+        "far": (good + 1.0, ConfigError, "home"),
+        "none": (good[:0], ConfigError, "from 1 to 100"),
+        "many": (np.concatenate([good] * 21), ConfigError, "from 1 to 100"),
+    }
+    for name, (joints, kind, needle) in cases.items():
+        np.savez(tmp_path / f"{name}.npz", joints=joints)
+        with pytest.raises(kind, match=needle):
+            load_demos(tmp_path / f"{name}.npz", robot)
+    np.savez(tmp_path / "ends.npz", joints=good, end_positions=robot.fk(good[:, -1]) + 0.05)
+    with pytest.raises(ConfigError, match="mm from the FK"):
+        load_demos(tmp_path / "ends.npz", robot)
+    (tmp_path / "bad.npz").write_bytes(b"not a zip")
+    with pytest.raises(FileFormatError, match="cannot read"):
+        load_demos(tmp_path / "bad.npz", robot)
+    np.savez(tmp_path / "long.npz", joints=np.stack([np.linspace(robot.home, robot.home + 0.2, 30)] * 5))
+    with pytest.warns(UserWarning, match="resampled to 14"):
+        joints, _ = load_demos(tmp_path / "long.npz", robot)
+    assert joints.shape == (5, 14, 7)
+    # csv and json formats
+    rows = ["demo,step," + ",".join(f"q{i}" for i in range(1, 8))]
+    rows += [f"{k},{t}," + ",".join(map(str, good[k, t])) for k in range(5) for t in range(14)]
+    (tmp_path / "d.csv").write_text("\n".join(rows))
+    np.testing.assert_allclose(load_demos(tmp_path / "d.csv", robot)[0], good)
+    (tmp_path / "d.json").write_text(json.dumps({"joints": good.tolist()}))
+    np.testing.assert_allclose(load_demos(tmp_path / "d.json", robot)[0], good)
+
+
+def test_bad_inputs_to_adapt_and_act(trained_model, my_robot, tmp_path):
+    from armfleet.robots import Robot
+
+    robot = Robot.load(my_robot / "robot.json")
+    np.savez(tmp_path / "deg.npz", joints=np.rad2deg(np.stack([min_jerk_demo(robot.home, robot.home + 0.2)] * 5)))
+    _one_line_error(_cli("adapt", "--model", trained_model / "ours", "--robot", my_robot / "robot.json", "--demos",
+                         tmp_path / "deg.npz", "--out", tmp_path / "a"), "radians")
+    (tmp_path / "v9").mkdir()
+    (tmp_path / "v9" / "config.json").write_text('{"format": "armfleet-checkpoint", "format_version": 9}')
+    np.savez(tmp_path / "ok.npz", joints=np.stack([min_jerk_demo(robot.home, robot.home + 0.1)] * 5))
+    _one_line_error(_cli("adapt", "--model", tmp_path / "v9", "--robot", my_robot / "robot.json", "--demos",
+                         tmp_path / "ok.npz", "--out", tmp_path / "a"), "version 9")
+    assert not (tmp_path / "a").exists()
+    run = _cli("adapt", "--model", trained_model / "ours", "--robot", my_robot / "robot.json", "--demos",
+               tmp_path / "ok.npz", "--out", tmp_path / "a")
+    assert run.returncode == 0, run.stderr[-1500:]
+    _one_line_error(_cli("act", "--policy", tmp_path / "a", "--goals", "2.0,0,0.3", "--out", tmp_path / "t.npz"),
+                    "out of reach")
+    _one_line_error(_cli("act", "--policy", tmp_path / "a", "--goals", "nan,0,0.3", "--out", tmp_path / "t.npz"),
+                    "NaN")
+    _one_line_error(_cli("act", "--policy", tmp_path / "a", "--goals", "0.45,0.0,0.25", "--duration", "0.2",
+                         "--out", tmp_path / "t.npz"), "velocity limit")
+    assert not (tmp_path / "t.npz").exists()

@@ -1,0 +1,94 @@
+"""`armfleet reproduce` end to end on a tiny preset, and resuming an interrupted run."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from armfleet.eval import mean_ci95, splits
+from armfleet.eval import test_robots as novel_robots
+from armfleet.robots import make_fleet
+
+ARMFLEET = str(Path(sys.executable).with_name("armfleet"))
+TINY = ["--preset", "quick", "--per-platform", "22", "--targets", "24", "--epochs", "2"]
+
+
+def test_mean_ci95():
+    m, lo, hi = mean_ci95([1.0, 2.0, 3.0, 4.0])
+    assert m == 2.5 and lo < m < hi
+    assert hi - m == pytest.approx(3.182 * np.std([1, 2, 3, 4], ddof=1) / 2)
+    assert mean_ci95([2.0]) == (2.0, 2.0, 2.0)
+
+
+def test_scenarios_never_train_on_test_robots():
+    robots = make_fleet(("yumi", "gen3", "panda", "baxter"), 25, seed=0)
+    tests = {i for ids in novel_robots(robots, 3).values() for i in ids}
+    for scenario, n_splits in (("a", 4), ("b", 1), ("c", 4), ("d10", 4), ("d20", 4)):
+        parts = splits(robots, scenario, 3)
+        assert len(parts) == n_splits
+        for s in parts:
+            assert not tests & set(s.train)
+            assert len({len(p.train) for p in parts}) == 1
+    for s in splits(robots, "c", 3):
+        excluded = robots[s.test[0]].platform
+        assert all(robots[i].platform != excluded for i in s.train)
+    for s in splits(robots, "d10", 3):
+        excluded = robots[s.test[0]].platform
+        assert sum(robots[i].platform == excluded for i in s.train) == 10
+
+
+def test_tiny_preset_end_to_end(tmp_path):
+    out = tmp_path / "run"
+    run = subprocess.run([ARMFLEET, "reproduce", "--out", str(out), *TINY], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr[-2000:]
+    results = json.loads((out / "results.json").read_text())
+    assert results["preset"] == "quick" and results["commit"]
+    assert set(results["scenarios"]) == {"a", "b", "c", "d10", "d20"}
+    for scenario, result in results["scenarios"].items():
+        assert set(result["methods"]) == {"ours", "maml", "versa", "avi", "no_adapt", "oracle"}
+        n_robots = 8 if scenario in ("a", "b", "c", "d10", "d20") else None
+        for method, res in result["methods"].items():
+            assert np.isfinite(res["mean_cm"]) and res["mean_cm"] > 0
+            assert len(res["per_robot"]) == n_robots
+            for label, robot in res["per_robot"].items():
+                assert label[0] in "YKFB" and label[1:].isdigit()
+                lo, hi = robot["ci95_cm"]
+                assert lo <= robot["mean_cm"] <= hi
+            if method == "maml":  # one solution: zero-width interval
+                assert all(r["ci95_cm"][0] == r["ci95_cm"][1] for r in res["per_robot"].values())
+    for name in ("scenario_a", "scenario_b", "scenario_c", "scenario_d10", "scenario_d20", "latents",
+                 "training_curves"):
+        png = out / "figures" / f"{name}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    report = (out / "report.md").read_text()
+    assert "figures/scenario_a.png" in report and "ours" in report
+    assert "run: " not in run.stdout  # progress goes to stderr, results to stdout
+    assert "mean reaching error" in run.stdout
+
+
+def test_interrupted_run_resumes_without_redoing_units(tmp_path):
+    out = tmp_path / "run"
+    args = [ARMFLEET, "reproduce", "--out", str(out), *TINY, "--scenarios", "a,b", "--methods", "ours,maml"]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    first = out / "units" / "a" / "ours" / "eval.json"
+    deadline = time.time() + 300
+    while not first.exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+    assert first.exists(), "the first unit never finished"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not (out / "results.json").exists(), "the run finished before it could be interrupted"
+    stamp = first.stat().st_mtime_ns
+    data_stamp = (out / "data" / "arrays.npz").stat().st_mtime_ns
+    rerun = subprocess.run(args, capture_output=True, text=True)
+    assert rerun.returncode == 0, rerun.stderr[-2000:]
+    assert first.stat().st_mtime_ns == stamp
+    assert (out / "data" / "arrays.npz").stat().st_mtime_ns == data_stamp
+    assert "a/ours: done, skipped" in rerun.stderr and "dataset: done, skipped" in rerun.stderr
+    assert json.loads((out / "results.json").read_text())["scenarios"]["b"]["methods"]["maml"]["mean_cm"] > 0
+    assert not list(out.rglob(".*.tmp")) and not list(out.rglob(".model.*"))
