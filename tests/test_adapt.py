@@ -244,7 +244,9 @@ def test_bad_inputs_to_adapt_and_act(trained_model, my_robot, tmp_path):
                          tmp_path / "deg.npz", "--out", tmp_path / "a"), "radians")
     (tmp_path / "v9").mkdir()
     (tmp_path / "v9" / "config.json").write_text('{"format": "armfleet-checkpoint", "format_version": 9}')
-    np.savez(tmp_path / "ok.npz", joints=np.stack([min_jerk_demo(robot.home, robot.home + 0.1)] * 5))
+    arm = PinArm(my_robot / "my_panda.urdf")
+    goals = np.array([[0.40, -0.08, 0.20], [0.52, 0.1, 0.3], [0.45, 0.0, 0.22], [0.38, 0.1, 0.28], [0.5, -0.1, 0.2]])
+    np.savez(tmp_path / "ok.npz", joints=np.stack([min_jerk_demo(robot.home, arm.ik(g, robot.home)) for g in goals]))
     _one_line_error(_cli("adapt", "--model", tmp_path / "v9", "--robot", my_robot / "robot.json", "--demos",
                          tmp_path / "ok.npz", "--out", tmp_path / "a"), "version 9")
     assert not (tmp_path / "a").exists()
@@ -255,6 +257,6 @@ def test_bad_inputs_to_adapt_and_act(trained_model, my_robot, tmp_path):
                     "out of reach")
     _one_line_error(_cli("act", "--policy", tmp_path / "a", "--goals", "nan,0,0.3", "--out", tmp_path / "t.npz"),
                     "NaN")
-    _one_line_error(_cli("act", "--policy", tmp_path / "a", "--goals", "0.45,0.0,0.25", "--duration", "0.2",
+    _one_line_error(_cli("act", "--policy", tmp_path / "a", "--goals", "0.52,0.1,0.2", "--duration", "0.05",
                          "--out", tmp_path / "t.npz"), "velocity limit")
     assert not (tmp_path / "t.npz").exists()

@@ -1,9 +1,11 @@
 """MuJoCo playback of joint trajectories on a robot built from its description (``armfleet simulate``).
 
-The model: a chain of bodies at the robot's joint origins, hinge joints about its axes with its limits, a
+The model: a chain of bodies at the robot's joint origins (each with a nominal 0.5 kg point inertia, so
+zero-length links are valid), hinge joints about its axes with its limits, a
 capsule of ``link_radius`` from each joint to the next, a site at the tool point, a table plane at z = 0, and
 one position actuator per joint (gain ``KP``, joint damping ``DAMPING``: critically damped with the armature).
-Gravity is off: the playback checks kinematics and tracking, not payload. Commands are interpolated linearly
+Gravity and contacts are off: the playback checks kinematics and tracking, not payload (collisions are
+checked by armfleet's capsule model before a trajectory is written). Commands are interpolated linearly
 in time over ``duration``, as a position controller executes them.
 """
 
@@ -28,7 +30,7 @@ def _quat(rpy) -> str:
     x = (m[2, 1] - m[1, 2]) / (4 * w)
     y = (m[0, 2] - m[2, 0]) / (4 * w)
     z = (m[1, 0] - m[0, 1]) / (4 * w)
-    return f"{w!r} {x!r} {y!r} {z!r}"
+    return _v([w, x, y, z])
 
 
 def _v(x) -> str:
@@ -44,20 +46,23 @@ def mjcf(robot) -> str:
     first = robot.origin_xyz[0]
     body.append(f'<geom type="capsule" fromto="0 0 0 {_v(first)}" size="{r}" rgba=".5 .5 .5 1"/>')
     for i in range(7):
-        lo, hi = robot.lower[i], robot.upper[i]
+        lo, hi = float(robot.lower[i]), float(robot.upper[i])
         body.append(f'<body name="link{i + 1}" pos="{_v(robot.origin_xyz[i])}" quat="{_quat(robot.origin_rpy[i])}">')
+        body.append('<inertial pos="0 0 0" mass="0.5" diaginertia="0.005 0.005 0.005"/>')
         body.append(f'<joint name="j{i + 1}" type="hinge" axis="{_v(robot.axes[i])}" range="{lo!r} {hi!r}" '
                     f'limited="true" damping="{DAMPING}" armature="{ARMATURE}"/>')
         seg = np.asarray(nxt[i])
         if np.linalg.norm(seg) > 1e-6:
-            body.append(f'<geom type="capsule" fromto="0 0 0 {_v(seg)}" size="{r}" rgba=".9 .55 .1 1"/>')
+            body.append(f'<geom type="capsule" fromto="0 0 0 {_v(seg)}" size="{r}" mass="0" rgba=".9 .55 .1 1"/>')
         close.append("</body>")
     body.append(f'<site name="tool" pos="{_v(robot.tip_xyz)}" size="0.015" rgba="1 0 0 1"/>')
-    actuators = "".join(f'<position joint="j{i + 1}" kp="{KP}" ctrlrange="{robot.lower[i]!r} {robot.upper[i]!r}" '
+    actuators = "".join(f'<position joint="j{i + 1}" kp="{KP}" ctrlrange="{_v([robot.lower[i], robot.upper[i]])}" '
                         'ctrllimited="true"/>' for i in range(7))
     return (
-        f'<mujoco model="{robot.name}"><option timestep="{TIMESTEP}" gravity="0 0 0"/>'
+        f'<mujoco model="{robot.name}"><compiler angle="radian"/>'
+        f'<option timestep="{TIMESTEP}" gravity="0 0 0"/>'
         '<visual><global offwidth="640" offheight="480"/></visual>'
+        '<default><geom contype="0" conaffinity="0"/></default>'
         '<asset><texture name="grid" type="2d" builtin="checker" rgb1=".85 .85 .85" rgb2=".7 .7 .7" width="64" '
         'height="64"/><material name="grid" texture="grid" texrepeat="8 8"/></asset>'
         '<worldbody><light pos="0.5 -1 2" dir="-0.2 0.5 -1"/>'
@@ -70,6 +75,7 @@ def mjcf(robot) -> str:
 def simulate(robot, trajectories, *, duration: float = 5.0, video=None, fps: int = 25, size=(480, 360)):
     """Play trajectories (G, 14, 7) from home. Returns final tool positions (G, 3), the largest joint tracking
     error (rad) and, with ``video``, writes a GIF (or MP4 where ffmpeg exists) of all trajectories."""
+    os.environ.setdefault("MUJOCO_GL", "egl")  # headless; read when mujoco is first imported
     import mujoco
 
     trajectories = np.asarray(trajectories, dtype=float)
@@ -79,7 +85,6 @@ def simulate(robot, trajectories, *, duration: float = 5.0, video=None, fps: int
     frames, finals, worst = [], [], 0.0
     renderer = None
     if video is not None:
-        os.environ.setdefault("MUJOCO_GL", "egl")
         renderer = mujoco.Renderer(model, size[1], size[0])
         cam = mujoco.MjvCamera()
         cam.lookat[:] = robot.base_xyz + np.array([0.35, 0.0, 0.3])
@@ -144,6 +149,10 @@ def write_video(path, frames, fps: int) -> None:
         tmp.replace(path)
     else:
         raise ConfigError(f"unknown video format {path.suffix!r}: use .gif or .mp4")
+    import io as _io
+
     from PIL import Image
 
-    Image.fromarray(frames[len(frames) // 2]).save(path.with_suffix(".png"))
+    still = _io.BytesIO()
+    Image.fromarray(frames[len(frames) // 2]).save(still, format="PNG")
+    atomic_write_bytes(path.with_suffix(".png"), still.getvalue())
