@@ -7,8 +7,6 @@ template (the model's ``init`` under the stored config) and checks every name an
 from __future__ import annotations
 
 import json
-import shutil
-import tempfile
 from pathlib import Path
 
 import jax
@@ -18,7 +16,7 @@ from safetensors.numpy import load as st_load
 from safetensors.numpy import save as st_save
 
 from armfleet.errors import FileFormatError
-from armfleet.io import read_json
+from armfleet.io import atomic_directory, read_json
 
 FORMAT = "armfleet-checkpoint"
 FORMAT_VERSION = 1
@@ -32,24 +30,15 @@ def _flatten(params) -> dict[str, np.ndarray]:
 def save_checkpoint(directory: str | Path, params, *, kind: str, config: dict, files: dict | None = None) -> Path:
     """Write ``params``, ``config`` and extra text ``files`` (name -> text) atomically (a temporary directory
     renamed into place)."""
-    directory = Path(directory)
-    directory.parent.mkdir(parents=True, exist_ok=True)
     tensors = _flatten(params)
     meta = {"format": FORMAT, "format_version": FORMAT_VERSION, "kind": kind, "config": config,
             "shapes": {k: list(v.shape) for k, v in tensors.items()}}
-    tmp = Path(tempfile.mkdtemp(dir=directory.parent, prefix=f".{directory.name}."))
-    try:
+    with atomic_directory(directory) as tmp:
         (tmp / "params.safetensors").write_bytes(st_save(tensors))
         (tmp / "config.json").write_text(json.dumps(meta, indent=1) + "\n")
         for name, text in (files or {}).items():
             (tmp / name).write_text(text)
-        if directory.exists():
-            shutil.rmtree(directory)
-        tmp.rename(directory)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return directory
+    return Path(directory)
 
 
 def read_config(directory: str | Path, *, kind: str) -> dict:

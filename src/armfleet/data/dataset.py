@@ -11,15 +11,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import shutil
-import tempfile
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from armfleet.errors import FileFormatError
-from armfleet.io import read_json
+from armfleet.io import atomic_directory, read_json
 from armfleet.robots.robot import Robot
 
 FORMAT = "armfleet-dataset"
@@ -46,20 +44,11 @@ class Dataset:
         return names.index(name)
 
     def save(self, directory: str | Path) -> Path:
-        directory = Path(directory)
-        directory.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(dir=directory.parent, prefix=f".{directory.name}."))
-        try:
+        with atomic_directory(directory) as tmp:
             np.savez(tmp / "arrays.npz", **{k: getattr(self, k) for k in ARRAYS})
             (tmp / "robots.json").write_text(json.dumps([r.to_dict() for r in self.robots]) + "\n")
             (tmp / "manifest.json").write_text(json.dumps(self.manifest, indent=1) + "\n")
-            if directory.exists():
-                shutil.rmtree(directory)
-            tmp.rename(directory)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
-        return directory
+        return Path(directory)
 
 
 def load_dataset(directory: str | Path) -> Dataset:
