@@ -89,11 +89,17 @@ PRESETS = {
 
 
 def _commit() -> str:
+    """The code's git commit when the run starts (``-dirty`` with uncommitted changes), or "unknown"."""
+    def git(*args):
+        return subprocess.run(["git", *args], capture_output=True, text=True, cwd=Path(__file__).parent,
+                              timeout=5).stdout.strip()
+
     try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                              cwd=Path(__file__).parent, timeout=5).stdout.strip() or "unknown"
+        head = git("rev-parse", "--short", "HEAD")
+        dirty = git("status", "--porcelain", "--untracked-files=no")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
+    return (head + ("-dirty" if dirty else "")) if head else "unknown"
 
 
 class Run:
@@ -104,6 +110,7 @@ class Run:
         self.progress = progress or (lambda *a: None)
         self.log = log or (lambda msg: None)
         self.key = jax.random.PRNGKey(cfg.seed)
+        self.commit = _commit()
         self.out.mkdir(parents=True, exist_ok=True)
         stored = self.out / "config.json"
         mine = to_jsonable(cfg)
@@ -283,7 +290,7 @@ def reproduce(out: Path, cfg: ReproduceConfig, *, preset: str, progress=None, lo
             tick(f"{scenario}/{method}")
         test_labels = [run.labels[r] for s in splits(run.ds.robots, scenario, cfg.n_test) for r in s.test]
         scenarios[scenario] = summarize_scenario(raw[scenario], baselines, test_labels)
-    results = {"preset": preset, "commit": _commit(), "config": to_jsonable(cfg), "scenarios": scenarios,
+    results = {"preset": preset, "commit": run.commit, "config": to_jsonable(cfg), "scenarios": scenarios,
                "policy_reference_error_cm": float(100 * reaching_errors(
                    run.ref.robot, predict_many({}, jnp.asarray(run.vae["decoder"])[None], run.goal_alpha,
                                                MethodConfig("avi")), run.goals).mean()),
