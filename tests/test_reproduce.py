@@ -10,8 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from armfleet.eval import mean_ci95, splits
-from armfleet.eval import test_robots as novel_robots
+from armfleet.eval import mean_ci95, novel_robots, splits
 from armfleet.robots import make_fleet
 
 ARMFLEET = str(Path(sys.executable).with_name("armfleet"))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 
 import tyro
@@ -19,12 +20,17 @@ COMMANDS = {"generate": Generate, "train-vae": TrainVAE, "train-policy": TrainPo
 ROBOTS = {"import": ImportRobot}
 
 
+@dataclasses.dataclass(frozen=True)
+class RobotsHelp:
+    """Robot descriptions: `armfleet robots import URDF --base-link L --tip-link L --out robot.json`."""
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if argv[:1] == ["robots"]:
+    if argv[:1] == ["robots"]:  # the one nested group; RobotsHelp only lists it in `armfleet --help`
         command = tyro.extras.subcommand_cli_from_dict(ROBOTS, args=argv[1:], prog="armfleet robots")
     else:
-        command = tyro.extras.subcommand_cli_from_dict({**COMMANDS, "robots": ImportRobot}, args=argv,
+        command = tyro.extras.subcommand_cli_from_dict({**COMMANDS, "robots": RobotsHelp}, args=argv,
                                                        prog="armfleet")
     try:
         command.run()

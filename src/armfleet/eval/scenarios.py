@@ -30,7 +30,7 @@ class Split:
     test: tuple[int, ...]
 
 
-def test_robots(robots, n_test: int) -> dict[str, list[int]]:
+def novel_robots(robots, n_test: int) -> dict[str, list[int]]:
     by_platform: dict[str, list[int]] = {}
     for i, r in enumerate(robots):
         by_platform.setdefault(r.platform, []).append(i)
@@ -42,14 +42,14 @@ def test_robots(robots, n_test: int) -> dict[str, list[int]]:
 
 def labels(robots, n_test: int) -> dict[int, str]:
     """Paper-style labels of the test robots: Y1, Y2, ..., K1, F1, B1 (platform letter and index)."""
-    return {i: f"{PLATFORM_LETTER[p]}{k + 1}" for p, ids in test_robots(robots, n_test).items()
+    return {i: f"{PLATFORM_LETTER[p]}{k + 1}" for p, ids in novel_robots(robots, n_test).items()
             for k, i in enumerate(ids)}
 
 
 def splits(robots, scenario: str, n_test: int) -> list[Split]:
     if scenario not in SCENARIOS:
         raise ConfigError(f"unknown scenario {scenario!r}: choose from {', '.join(SCENARIOS)}")
-    tests = test_robots(robots, n_test)
+    tests = novel_robots(robots, n_test)
     held = {i for ids in tests.values() for i in ids}
     pool = {p: [i for i, r in enumerate(robots) if r.platform == p and i not in held] for p in tests}
     platforms = list(tests)
