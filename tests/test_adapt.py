@@ -11,7 +11,6 @@ import pytest
 
 from armfleet.errors import ConfigError, FileFormatError, NonFiniteError, ShapeError, UnitsError
 from armfleet.robots import load
-from armfleet.robots.importer import import_robot
 
 ARMFLEET = str(Path(sys.executable).with_name("armfleet"))
 PANDA_HOME = load("panda").home

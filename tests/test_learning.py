@@ -8,9 +8,9 @@ import pytest
 from armfleet.checkpoint import load_checkpoint, save_checkpoint
 from armfleet.data import GenerateConfig, TargetConfig, generate
 from armfleet.errors import FileFormatError
-from armfleet.meta import METHODS, MethodConfig, Support, TrainConfig, adapt_samples, init, inner_step, meta_train
+from armfleet.meta import METHODS, MethodConfig, Support, TrainConfig, adapt_samples, init, meta_train
 from armfleet.meta import best_sample, predict, task_loss, train_oracle
-from armfleet.models import N_PARAMS, decode, init_decoder, train_vae, trajectory_loss
+from armfleet.models import N_PARAMS, init_decoder, train_vae, trajectory_loss
 from armfleet.policy import PolicyConfig, train_em
 from armfleet.policy.reference import reference_data
 

@@ -17,7 +17,7 @@ from armfleet.cli.common import err, out, progress_bar
 from armfleet.data import TargetConfig, load_dataset, sample_targets, to_jsonable
 from armfleet.errors import ConfigError
 from armfleet.meta import METHODS, MethodConfig, TaskData, TrainConfig, consistent_latents, meta_train
-from armfleet.models import VAEConfig, encode, normalize, train_vae
+from armfleet.models import VAEConfig, normalize, train_vae
 from armfleet.policy import PolicyConfig, reaching_errors
 from armfleet.policy.reference import (REFERENCE_TARGETS, load_policy, load_vae, reference_data, save_policy,
                                        save_vae, train_reference_policy)
