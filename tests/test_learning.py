@@ -72,7 +72,7 @@ def tiny_fleet():
                                  seed=1))
     ref = reference_data(ds.targets, platform="yumi")
     vae = train_vae(ref.tau, key=jax.random.PRNGKey(0))
-    from armfleet.cli.train import task_data
+    from armfleet.meta import task_data
 
     data, _ = task_data(ds, vae, ref)
     return ds, ref, vae, data

@@ -16,8 +16,8 @@ from armfleet.checkpoint import save_checkpoint
 from armfleet.cli.common import err, out, progress_bar
 from armfleet.data import TargetConfig, load_dataset, sample_targets, to_jsonable
 from armfleet.errors import ConfigError
-from armfleet.meta import METHODS, MethodConfig, TaskData, TrainConfig, consistent_latents, meta_train
-from armfleet.models import VAEConfig, normalize, train_vae
+from armfleet.meta import METHODS, MethodConfig, TrainConfig, meta_train, task_data
+from armfleet.models import VAEConfig, train_vae
 from armfleet.policy import PolicyConfig, reaching_errors
 from armfleet.policy.reference import (REFERENCE_TARGETS, load_policy, load_vae, reference_data, save_policy,
                                        save_vae, train_reference_policy)
@@ -99,13 +99,6 @@ class TrainPolicy:
         save_policy(self.out, policy, config=config, files={"metrics.jsonl": log.text()})
         out.print(f"{self.algo} policy on {ref.robot.name}: mean reaching error {100 * errors.mean():.3f} cm "
                   f"over {len(errors)} held-out goals -> {self.out}")
-
-
-def task_data(ds, vae, ref) -> tuple[TaskData, np.ndarray]:
-    """Every dataset trajectory with its consistent latent (Sec. IV-D): TaskData and the match distances."""
-    alpha, dist = consistent_latents(ds.end_positions, ref.end_positions, ref.tau, vae)
-    tau = np.stack([normalize(r, ds.trajectories[i]) for i, r in enumerate(ds.robots)])
-    return TaskData(alpha, tau, ds.valid.astype(np.float32)), dist
 
 
 def select_robots(ds, spec: str) -> np.ndarray:

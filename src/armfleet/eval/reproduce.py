@@ -30,9 +30,9 @@ from armfleet.errors import ConfigError
 from armfleet.eval.metrics import mean_ci95, predict_many, reaching_errors
 from armfleet.eval.scenarios import SCENARIOS, labels, splits, stack_train_ids
 from armfleet.io import atomic_write_text, read_json
-from armfleet.meta import (METHODS, MethodConfig, Support, TaskData, TrainConfig, adapt_samples, consistent_latents,
-                           encode_task, init, meta_train_runs, train_oracle)
-from armfleet.models import VAEConfig, normalize, train_vae
+from armfleet.meta import (METHODS, MethodConfig, Support, TrainConfig, adapt_samples, encode_task, init,
+                           meta_train_runs, task_data, train_oracle)
+from armfleet.models import VAEConfig, train_vae
 from armfleet.policy import PolicyConfig
 from armfleet.policy.reference import train_reference_policy
 from armfleet.policy.reference import load_policy, load_vae, reference_data, save_policy, save_vae
@@ -145,9 +145,7 @@ class Run:
                                             cfg=self.cfg.policy, log=lambda m: curve.append(m["mean_reward_m"]))
             save_policy(pol_dir, policy, config={"policy": to_jsonable(self.cfg.policy), "curve": curve})
         self.policy, _ = load_policy(pol_dir)
-        alpha, self.match = consistent_latents(self.ds.end_positions, self.ref.end_positions, self.ref.tau, self.vae)
-        tau = np.stack([normalize(r, self.ds.trajectories[i]) for i, r in enumerate(self.ds.robots)])
-        self.data = TaskData(alpha, tau, self.ds.valid.astype(np.float32))
+        self.data, self.match = task_data(self.ds, self.vae, self.ref)
         self.goals = sample_targets(TargetConfig(count=self.cfg.held_out_goals, center=tuple(box[0]),
                                                  half_extents=tuple(box[1])), key=jax.random.fold_in(self.key, 12))
         center, half = (jnp.asarray(b, jnp.float32) for b in box)

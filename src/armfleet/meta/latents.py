@@ -25,3 +25,14 @@ def consistent_latents(end_positions, ref_end_positions, ref_tau, vae: dict):
     dist = np.sqrt(d2[np.arange(len(flat)), nearest])
     ref_alpha = np.asarray(encode(vae, jnp.asarray(ref_tau, jnp.float32))[0])
     return ref_alpha[nearest].reshape(ends.shape[:-1] + (-1,)), dist.reshape(ends.shape[:-1])
+
+
+def task_data(ds, vae: dict, ref):
+    """Every trajectory of dataset ``ds`` with its consistent latent under the reference ``ref``: the
+    meta-learners' :class:`~armfleet.meta.train.TaskData` and the match distances (R, N) in metres."""
+    from armfleet.meta.train import TaskData
+    from armfleet.models.normalize import normalize
+
+    alpha, dist = consistent_latents(ds.end_positions, ref.end_positions, ref.tau, vae)
+    tau = np.stack([normalize(r, ds.trajectories[i]) for i, r in enumerate(ds.robots)])
+    return TaskData(alpha, tau, ds.valid.astype(np.float32)), dist
