@@ -116,7 +116,7 @@ def adapt_robot(model: MetaModel, robot: Robot, joints, ends, *, key: jax.Array,
     # the model's own uncertainty: spread of predicted end positions across the samples on probe goals
     probes = sample_targets(TargetConfig(count=20, center=tuple(model.box[0]), half_extents=tuple(model.box[1])),
                             key=jax.random.fold_in(key, 1))
-    probe_q = _commands(model, states, robot, probes)[..., -1, :]
+    probe_q = _commands(model.params, model.method, model.policy, model.box, states, robot, probes)[..., -1, :]
     spread = robot.fk(probe_q).std(axis=0)  # (20, 3) over samples
     summary["end_spread_m"] = float(np.linalg.norm(spread, axis=-1).mean())
     warning = None
@@ -138,15 +138,11 @@ def adapt_robot(model: MetaModel, robot: Robot, joints, ends, *, key: jax.Array,
     return states, summary
 
 
-def _commands(model_or_params, states, robot, goals, method=None, policy=None, box=None):
-    if isinstance(model_or_params, MetaModel):
-        params, method, policy, box = (model_or_params.params, model_or_params.method, model_or_params.policy,
-                                       model_or_params.box)
-    else:
-        params = model_or_params
+def _commands(params, method: MethodConfig, policy: dict, box, states, robot, goals) -> np.ndarray:
+    """Joint commands (S, G, 14, 7) of S adapted states for goals (G, 3): goal -> sub-policy mean -> decoder."""
     center, half = (jnp.asarray(b, jnp.float32) for b in box)
     alpha = np.asarray(policy_mean(policy, features(jnp.asarray(goals, jnp.float32), center, half)))
-    return denormalize(robot, predict_many(params, states, alpha, method))  # (S, G, 14, 7)
+    return denormalize(robot, predict_many(params, states, alpha, method))
 
 
 def save_adapted(directory, model: MetaModel, robot: Robot, states, summary: dict) -> None:
@@ -170,7 +166,7 @@ class AdaptedPolicy:
     def commands(self, goals) -> np.ndarray:
         """Joint commands (G, 14, 7) of the kept (first) adapted solution for goals (G, 3)."""
         first = jax.tree_util.tree_map(lambda s: s[:1], self.states)
-        return _commands(self.params, first, self.robot, goals, self.method, self.policy, self.box)[0]
+        return _commands(self.params, self.method, self.policy, self.box, first, self.robot, goals)[0]
 
 
 def load_adapted(directory) -> AdaptedPolicy:
