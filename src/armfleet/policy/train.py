@@ -27,7 +27,7 @@ import optax
 
 from armfleet.errors import ConfigError
 from armfleet.models.decoder import decode
-from armfleet.models.normalize import denormalize, scales
+from armfleet.models.normalize import scales
 from armfleet.policy.subpolicy import features, init_policy, log_prob, policy_mean, sample
 from armfleet.robots.ik import stack_params
 from armfleet.robots.kinematics import KinParams, tool_points
@@ -85,11 +85,11 @@ def _executor(robot):
 
 def reaching_errors(policy: dict, phi, robot, goals, box) -> np.ndarray:
     """Float64 reaching errors (G,) of the policy mean through decoder ``phi`` on ``robot`` for goals (G, 3)."""
+    from armfleet.eval.metrics import reaching_errors as executed_errors  # eval imports policy: import here
+
     center, half = (jnp.asarray(b, jnp.float32) for b in box)
     alpha = policy_mean(policy, features(jnp.asarray(goals, jnp.float32), center, half))
-    tau = np.asarray(decode(jnp.asarray(phi), alpha), dtype=np.float64)
-    q = np.clip(denormalize(robot, tau)[:, -1], robot.lower, robot.upper)
-    return np.linalg.norm(robot.fk(q) - np.asarray(goals), axis=-1)
+    return executed_errors(robot, np.asarray(decode(jnp.asarray(phi), alpha), dtype=np.float64), goals)
 
 
 def train_em(phi, robot, box, *, key: jax.Array, cfg: PolicyConfig = PolicyConfig(), log=None,
