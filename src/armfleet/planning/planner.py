@@ -24,13 +24,13 @@ CHUNK = 16  # robots per jitted call of the straight-line check
 
 @partial(jax.jit, static_argnames=("cfg", "boxes"))
 def _straight_chunk(params, model, lower, upper, velocity, home, goals, cfg, boxes):
-    """Straight motions home -> goals for a chunk of robots: commands (C, N, steps, 7), reasons of the motion
-    and of the goal posture alone (C, N)."""
+    """Straight motions home -> goals for a chunk of robots: reason codes of the motion and of the goal posture
+    alone (C, N). (The commands themselves are computed once, in float64, by ``straight_commands``.)"""
 
     def one(p, m, lo, hi, vel, h, goal):
         waypoints = jnp.stack([h, goal])
         at_goal = posture_reasons(chain_frames(p, goal, jnp).points, m, boxes, jnp)
-        return commands(waypoints, cfg, jnp), check_path(waypoints, p, m, lo, hi, vel, cfg, boxes, jnp), at_goal
+        return check_path(waypoints, p, m, lo, hi, vel, cfg, boxes, jnp), at_goal
 
     per_goal = jax.vmap(one, in_axes=(None, None, None, None, None, None, 0))
     return jax.vmap(per_goal)(params, model, lower, upper, velocity, home, goals)
@@ -48,7 +48,6 @@ def plan_fleet(robots, goals, ik_ok, *, planner: str = "auto", traj: TrajectoryC
         raise ConfigError(f"unknown planner {planner!r}: choose one of {', '.join(PLANNERS)}")
     boxes = tuple(boxes)
     n_r, n_t = goals.shape[:2]
-    traj_out = np.zeros((n_r, n_t, traj.steps, 7))
     reason = np.full((n_r, n_t), IK_FAILED, dtype=np.int8)
     used = np.full((n_r, n_t), NONE, dtype=np.int8)
     goal_ok = np.zeros((n_r, n_t), dtype=bool)
@@ -58,19 +57,18 @@ def plan_fleet(robots, goals, ik_ok, *, planner: str = "auto", traj: TrajectoryC
     for start in range(0, n_r, CHUNK):
         idx = np.arange(start, start + CHUNK) % n_r  # fixed chunk shape: wrap around instead of padding
         take = lambda a: jnp.asarray(a[idx], jnp.float32)  # noqa: E731
-        cmd, code, goal_code = _straight_chunk(
+        code, goal_code = _straight_chunk(
             KinParams(*(take(f) for f in params)), type(models)(*(jnp.asarray(f[idx]) for f in models)),
             *(take(a) for a in limits), take(goals), traj, boxes,
         )
         keep = slice(0, min(CHUNK, n_r - start))
-        traj_out[start:start + CHUNK] = np.asarray(cmd, dtype=np.float64)[keep]
         reason[start:start + CHUNK] = np.asarray(code)[keep]
         goal_ok[start:start + CHUNK] = np.asarray(goal_code)[keep] == OK
         used[start:start + CHUNK] = STRAIGHT
         if progress is not None:
             progress(min(start + CHUNK, n_r))
-    # the float32 commands are re-derived in float64 so the last command is the IK goal exactly
-    traj_out[:] = straight_commands(limits[3][:, None, :], goals, traj)
+    # float64 commands, so the last command is the IK goal exactly
+    traj_out = straight_commands(limits[3][:, None, :], goals, traj)
     collided = np.isin(reason, (TABLE, SELF, OBSTACLE))
     # a goal posture that itself collides cannot be planned to: it keeps its collision reason
     todo = np.argwhere(ik_ok & goal_ok & (collided if planner == "auto" else (planner == "rrt")))

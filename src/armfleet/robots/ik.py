@@ -82,15 +82,14 @@ def _bucket(n: int) -> int:
     return max(64, 1 << (n - 1).bit_length())
 
 
-def _solve_pairs(robots, params, robot_idx, targets, q0, cfg):
-    """IK for the pairs (robot_idx[b], targets[b]) from q0[b]; float64 error from ``Robot.fk``."""
+def _solve_pairs(robots, params, limits, robot_idx, targets, q0, cfg):
+    """IK for the pairs (robot_idx[b], targets[b]) from q0[b]; float64 error from ``Robot.fk``.
+    limits: (home, lower, upper), each (R, 7)."""
     n = len(robot_idx)
     size = _bucket(n)
     pad = np.concatenate([np.arange(n), np.zeros(size - n, dtype=np.int64)])
     ri = robot_idx[pad]
-    home = np.stack([r.home for r in robots]).astype(np.float32)[ri]
-    lower = np.stack([r.lower for r in robots]).astype(np.float32)[ri]
-    upper = np.stack([r.upper for r in robots]).astype(np.float32)[ri]
+    home, lower, upper = (a.astype(np.float32)[ri] for a in limits)
     gathered = KinParams(*(jnp.asarray(f[ri]) for f in params))
     q, _ = _ik_batch(gathered, jnp.asarray(targets[pad], jnp.float32), jnp.asarray(q0[pad], jnp.float32),
                      home, lower, upper, cfg)
@@ -115,9 +114,10 @@ def solve_ik(robots, targets, *, key: jax.Array, cfg: IKConfig = IKConfig()):
     n_r, n_t = len(robots), len(targets)
     robot_idx = np.repeat(np.arange(n_r), n_t)
     flat_targets = np.tile(targets, (n_r, 1))
-    home = np.stack([r.home for r in robots])
-    span = np.stack([r.upper - r.lower for r in robots])
-    q, err = _solve_pairs(robots, params, robot_idx, flat_targets, home[robot_idx], cfg)
+    limits = tuple(np.stack([getattr(r, f) for r in robots]) for f in ("home", "lower", "upper"))
+    home, lower, upper = limits
+    span = upper - lower
+    q, err = _solve_pairs(robots, params, limits, robot_idx, flat_targets, home[robot_idx], cfg)
     for attempt in range(cfg.restarts):
         fail = np.flatnonzero(err > cfg.tolerance)
         if fail.size == 0:
@@ -129,8 +129,8 @@ def solve_ik(robots, targets, *, key: jax.Array, cfg: IKConfig = IKConfig()):
             u[ri == r] = np.asarray(jax.random.uniform(sub, (n_t, 7)))[fail[ri == r] % n_t]
         spread = 0.15 + 0.15 * attempt
         start = home[ri] + spread * (u - 0.5) * span[ri]
-        start = np.clip(start, np.stack([r.lower for r in robots])[ri], np.stack([r.upper for r in robots])[ri])
-        q_new, err_new = _solve_pairs(robots, params, ri, flat_targets[fail], start, cfg)
+        start = np.clip(start, lower[ri], upper[ri])
+        q_new, err_new = _solve_pairs(robots, params, limits, ri, flat_targets[fail], start, cfg)
         better = err_new < err[fail]
         q[fail[better]], err[fail[better]] = q_new[better], err_new[better]
     return q.reshape(n_r, n_t, 7), err.reshape(n_r, n_t)
