@@ -1,3 +1,7 @@
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -13,3 +17,52 @@ def small_dataset():
 @pytest.fixture
 def rng():
     return np.random.default_rng(0)
+
+ARMFLEET = str(Path(sys.executable).with_name("armfleet"))
+
+
+def run_cli(*args, ok: bool = True):
+    """The installed `armfleet` script; with ``ok``, it must succeed."""
+    run = subprocess.run([ARMFLEET, *map(str, args)], capture_output=True, text=True)
+    if ok:
+        assert run.returncode == 0, run.stderr[-2000:]
+    return run
+
+
+@pytest.fixture(scope="session")
+def trained_model(tmp_path_factory):
+    """A small meta-model from the CLI: 20 YuMi and 20 Panda variants x 100 targets, VAE, EM sub-policy, ours
+    (1000 epochs at meta-batch 8). Shared by the adaptation, act and bad-input tests."""
+    d = tmp_path_factory.mktemp("model")
+    run_cli("generate", "--out", d / "data", "--platforms", "yumi,panda", "--per-platform", "20", "--targets", "100")
+    run_cli("train-vae", "--data", d / "data", "--out", d / "vae")
+    run_cli("train-policy", "--data", d / "data", "--vae", d / "vae", "--out", d / "policy")
+    run_cli("meta-train", "--method", "ours", "--data", d / "data", "--vae", d / "vae", "--policy", d / "policy",
+            "--out", d / "ours", "--epochs", "1000", "--meta-batch", "8", "--learning-rate", "1e-3")
+    return d
+
+
+def min_jerk_demo(home, goal):
+    t = np.arange(1, 15) / 14
+    s = t**3 * (10 - 15 * t + 6 * t * t)
+    return home + s[:, None] * (goal - home)
+
+
+@pytest.fixture(scope="session")
+def panda_adapted(tmp_path_factory, trained_model):
+    """The nominal Panda (robot.json), 5 demonstrations to goals in the workspace (demos.npz, by armfleet's IK)
+    and the policy adapted to it (adapted/)."""
+    import jax
+
+    from armfleet.robots import load, solve_ik
+
+    d = tmp_path_factory.mktemp("panda")
+    robot = load("panda")
+    robot.save(d / "robot.json")
+    goals = np.array([[0.40, -0.08, 0.20], [0.52, 0.1, 0.3], [0.45, 0.0, 0.22], [0.38, 0.1, 0.28],
+                      [0.5, -0.1, 0.2]])
+    q, _ = solve_ik([robot], goals, key=jax.random.PRNGKey(0))
+    np.savez(d / "demos.npz", joints=np.stack([min_jerk_demo(robot.home, g) for g in q[0]]))
+    run_cli("adapt", "--model", trained_model / "ours", "--robot", d / "robot.json", "--demos", d / "demos.npz",
+            "--out", d / "adapted")
+    return d

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 import pytest
+from conftest import min_jerk_demo
 
 from armfleet.errors import ConfigError, FileFormatError, NonFiniteError, ShapeError, UnitsError
 from armfleet.robots import load
@@ -68,30 +69,6 @@ class PinArm:
         return q
 
 
-def min_jerk_demo(home, goal):
-    t = np.arange(1, 15) / 14
-    s = t**3 * (10 - 15 * t + 6 * t * t)
-    return home + s[:, None] * (goal - home)
-
-
-@pytest.fixture(scope="module")
-def trained_model(tmp_path_factory):
-    """A small meta-model from the CLI: YuMi and Panda variants, VAE, EM sub-policy, ours."""
-    d = tmp_path_factory.mktemp("model")
-
-    def cli(*args):
-        run = subprocess.run([ARMFLEET, *map(str, args)], capture_output=True, text=True)
-        assert run.returncode == 0, run.stderr[-2000:]
-        return run
-
-    cli("generate", "--out", d / "data", "--platforms", "yumi,panda", "--per-platform", "20", "--targets", "100")
-    cli("train-vae", "--data", d / "data", "--out", d / "vae")
-    cli("train-policy", "--data", d / "data", "--vae", d / "vae", "--out", d / "policy")
-    cli("meta-train", "--method", "ours", "--data", d / "data", "--vae", d / "vae", "--policy", d / "policy",
-        "--out", d / "ours", "--epochs", "1000", "--meta-batch", "8", "--learning-rate", "1e-3")
-    return d
-
-
 @pytest.fixture(scope="module")
 def my_robot(tmp_path_factory):
     d = tmp_path_factory.mktemp("robot")
@@ -124,11 +101,12 @@ def test_end_to_end_adapt_and_act(trained_model, my_robot, tmp_path, rng):
                          text=True)
     assert run.returncode == 0, run.stderr[-2000:]
     summary = json.loads((tmp_path / "adapted" / "summary.json").read_text())
-    assert len(summary["per_demo"]) == 5 and summary["end_spread_m"] >= 0
+    assert len(summary["per_demo"]) == 5 and summary["end_spread_m"] > 0  # 20 samples of z differ
     goals = np.array([0.45, 0.0, 0.25]) + rng.uniform(-1, 1, (20, 3)) * [0.08, 0.1, 0.06]
     np.savetxt(tmp_path / "goals.csv", goals, delimiter=",")
+    # --max-error-cm 50: this test measures the reach itself (with pinocchio), so act must write every goal
     act = subprocess.run([ARMFLEET, "act", "--policy", tmp_path / "adapted", "--goals", tmp_path / "goals.csv",
-                          "--out", tmp_path / "traj.npz"], capture_output=True, text=True)
+                          "--out", tmp_path / "traj.npz", "--max-error-cm", "50"], capture_output=True, text=True)
     assert act.returncode == 0, act.stderr[-2000:]
     with np.load(tmp_path / "traj.npz") as npz:
         joints = npz["joints"]
@@ -138,8 +116,7 @@ def test_end_to_end_adapt_and_act(trained_model, my_robot, tmp_path, rng):
     np.testing.assert_allclose(reached, predicted, atol=1e-9)  # our FK of the output == pinocchio's
     error = np.linalg.norm(reached - goals, axis=-1)
     # No-adaptation reference: the same sub-policy through the reference robot's decoder, executed on this arm.
-    from armfleet.eval.metrics import predict_many
-    from armfleet.meta import MethodConfig
+    from armfleet.meta import decode_many
     from armfleet.models import denormalize
     from armfleet.policy.adapted import load_model
     from armfleet.policy.subpolicy import features, policy_mean
@@ -150,8 +127,7 @@ def test_end_to_end_adapt_and_act(trained_model, my_robot, tmp_path, rng):
     robot = Robot.load(my_robot / "robot.json")
     center, half = (jnp.asarray(b, jnp.float32) for b in model.box)
     alpha = np.asarray(policy_mean(model.policy, features(jnp.asarray(goals, jnp.float32), center, half)))
-    ref_q = denormalize(robot, predict_many({}, jnp.asarray(model.vae["decoder"])[None], alpha,
-                                            MethodConfig("avi"))[0])
+    ref_q = denormalize(robot, decode_many(jnp.asarray(model.vae["decoder"])[None], alpha)[0])
     no_adapt = np.linalg.norm(np.stack([arm.fk(np.clip(q[-1], robot.lower, robot.upper)) for q in ref_q]) - goals,
                               axis=-1)
     # Threshold: 4 cm mean. The workspace box is 20 x 24 x 16 cm; the model is small (40 robots, 300 epochs)
@@ -159,6 +135,7 @@ def test_end_to_end_adapt_and_act(trained_model, my_robot, tmp_path, rng):
     # reaches well inside the box's scale and clearly better than not adapting.
     assert error.mean() < 0.04, (error.mean(), no_adapt.mean())
     assert error.mean() < no_adapt.mean()
+    # MuJoCo plays all 20; the video holds the first few (rendering is what costs time here)
     sim = subprocess.run([ARMFLEET, "simulate", "--robot", my_robot / "robot.json", "--trajectory",
                           tmp_path / "traj.npz", "--video", tmp_path / "play.gif"], capture_output=True, text=True)
     assert sim.returncode == 0, sim.stderr[-2000:]
@@ -215,9 +192,12 @@ def test_bad_demonstrations(my_robot, tmp_path):
         np.savez(tmp_path / f"{name}.npz", joints=joints)
         with pytest.raises(kind, match=needle):
             load_demos(tmp_path / f"{name}.npz", robot)
+    # measured end positions are the truth (a longer gripper): 5 cm off is kept, 20 cm cannot be a hardware change
     np.savez(tmp_path / "ends.npz", joints=good, end_positions=robot.fk(good[:, -1]) + 0.05)
-    with pytest.raises(ConfigError, match="mm from the FK"):
-        load_demos(tmp_path / "ends.npz", robot)
+    np.testing.assert_allclose(load_demos(tmp_path / "ends.npz", robot)[1], robot.fk(good[:, -1]) + 0.05)
+    np.savez(tmp_path / "far.npz", joints=good, end_positions=robot.fk(good[:, -1]) + 0.2)
+    with pytest.raises(ConfigError, match="more than a gripper or link change"):
+        load_demos(tmp_path / "far.npz", robot)
     (tmp_path / "bad.npz").write_bytes(b"not a zip")
     with pytest.raises(FileFormatError, match="cannot read"):
         load_demos(tmp_path / "bad.npz", robot)
@@ -252,10 +232,38 @@ def test_bad_inputs_to_adapt_and_act(trained_model, my_robot, tmp_path):
     run = _cli("adapt", "--model", trained_model / "ours", "--robot", my_robot / "robot.json", "--demos",
                tmp_path / "ok.npz", "--out", tmp_path / "a")
     assert run.returncode == 0, run.stderr[-1500:]
-    _one_line_error(_cli("act", "--policy", tmp_path / "a", "--goals", "2.0,0,0.3", "--out", tmp_path / "t.npz"),
-                    "out of reach")
+    run = _cli("act", "--policy", tmp_path / "a", "--goals", "2.0,0,0.3", "--out", tmp_path / "t.npz")
+    _one_line_error(run, "1 of 1 goals refused")
+    assert "refused goal 0 [2, 0, 0.3]: out of reach" in run.stderr
     _one_line_error(_cli("act", "--policy", tmp_path / "a", "--goals", "nan,0,0.3", "--out", tmp_path / "t.npz"),
                     "NaN")
-    _one_line_error(_cli("act", "--policy", tmp_path / "a", "--goals", "0.52,0.1,0.2", "--duration", "0.05",
-                         "--out", tmp_path / "t.npz"), "velocity limit")
+    run = _cli("act", "--policy", tmp_path / "a", "--goals", "0.52,0.1,0.2", "--duration", "0.05", "--out",
+               tmp_path / "t.npz")
+    _one_line_error(run, "1 of 1 goals refused")
+    assert "velocity limit" in run.stderr
     assert not (tmp_path / "t.npz").exists()
+
+
+def test_a_copied_model_works_without_the_original(trained_model, my_robot, tmp_path):
+    """A meta-train output holds what adapt and act need (copies of its VAE and sub-policy): copied elsewhere,
+    with the original and the training directories gone, it still adapts and acts."""
+    import shutil
+
+    first = tmp_path / "first"
+    shutil.copytree(trained_model / "ours", first)
+    assert (first / "vae" / "config.json").exists() and (first / "policy" / "config.json").exists()
+    moved = tmp_path / "elsewhere" / "model"
+    shutil.copytree(first, moved)
+    shutil.rmtree(first)
+    robot = json.loads((my_robot / "robot.json").read_text())
+    home = np.asarray(robot["home"])
+    arm = PinArm(my_robot / "my_panda.urdf")
+    goals = np.array([[0.40, -0.08, 0.20], [0.52, 0.1, 0.3], [0.45, 0.0, 0.22], [0.38, 0.1, 0.28], [0.5, -0.1, 0.2]])
+    np.savez(tmp_path / "demos.npz", joints=np.stack([min_jerk_demo(home, arm.ik(g, home)) for g in goals]))
+    run = _cli("adapt", "--model", moved, "--robot", my_robot / "robot.json", "--demos", tmp_path / "demos.npz",
+               "--out", tmp_path / "adapted")
+    assert run.returncode == 0, run.stderr[-1500:]
+    act = _cli("act", "--policy", tmp_path / "adapted", "--goals", "0.45,0,0.25", "--out", tmp_path / "t.json",
+               "--max-error-cm", "50")
+    assert act.returncode == 0, act.stderr[-1500:]
+    assert json.loads((tmp_path / "t.json").read_text())["trajectories"][0]["goal_index"] == 0

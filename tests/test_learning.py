@@ -147,3 +147,41 @@ def test_checkpoint_roundtrip_and_errors(tmp_path):
     with pytest.raises(FileFormatError, match="version 7"):
         load_checkpoint(tmp_path / "ck", params, kind="meta")
     assert not list(tmp_path.glob(".ck.*"))
+
+
+def test_blr_posterior_is_ridge_regression_toward_the_prior(x64):
+    """blr's closed form equals an independent solve of min ||H W - T||^2 / sigma^2 + lambda ||W - W0||^2
+    (the augmented least-squares system), and its gradients through the solve match finite differences."""
+    from armfleet.meta import blr_posterior
+    from armfleet.models.decoder import unflatten
+
+    support = _support(jax.random.PRNGKey(11))
+    phi = init_decoder(jax.random.PRNGKey(12)).astype(jnp.float64)
+    log_lam, log_noise = jnp.asarray(0.3), jnp.asarray(-2.0)
+    theta, precision = blr_posterior(phi, support, log_lam, log_noise)
+    w1, b1, w2, b2 = (np.asarray(a) for a in unflatten(phi))
+    h = np.concatenate([np.maximum(np.asarray(support.alpha) @ w1 + b1, 0), np.ones((5, 1))], axis=1)
+    lam, noise = np.exp(0.3), np.exp(-2.0)
+    w0 = np.concatenate([w2, b2[None]])
+    lhs = np.concatenate([h / np.sqrt(noise), np.sqrt(lam) * np.eye(9)])
+    rhs = np.concatenate([np.asarray(support.tau) / np.sqrt(noise), np.sqrt(lam) * w0])
+    expected = np.linalg.lstsq(lhs, rhs, rcond=None)[0]
+    _, _, w2_post, b2_post = unflatten(theta)
+    np.testing.assert_allclose(np.concatenate([w2_post, b2_post[None]]), expected, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(precision, lhs.T @ lhs, rtol=1e-12)
+    np.testing.assert_array_equal(theta[:56], phi[:56])  # the first layer is the generated one
+
+    def loss(p):
+        return trajectory_loss(blr_posterior(p["phi"], support, p["lam"], p["noise"])[0], support.alpha,
+                               support.tau * 0.5)
+
+    p = {"phi": phi, "lam": log_lam, "noise": log_noise}
+    grad = jax.grad(loss)(p)
+    for i in range(3):
+        v = jax.tree_util.tree_map(lambda a: jax.random.normal(jax.random.PRNGKey(20 + i), a.shape, a.dtype), p)
+        step = 1e-7
+        plus = jax.tree_util.tree_map(lambda a, b: a + step * b, p, v)
+        minus = jax.tree_util.tree_map(lambda a, b: a - step * b, p, v)
+        fd = (loss(plus) - loss(minus)) / (2 * step)
+        dot = sum(float(jnp.vdot(g, d)) for g, d in zip(jax.tree.leaves(grad), jax.tree.leaves(v)))
+        assert dot == pytest.approx(float(fd), rel=1e-5, abs=1e-9)

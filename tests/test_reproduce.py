@@ -14,13 +14,19 @@ from armfleet.eval import mean_ci95, novel_robots, splits
 from armfleet.robots import make_fleet
 
 ARMFLEET = str(Path(sys.executable).with_name("armfleet"))
-TINY = ["--preset", "quick", "--per-platform", "22", "--targets", "24", "--epochs", "2"]
+# the whole protocol at toy size: these tests check the pipeline's structure, resumption and files, not accuracy
+TINY = ["--preset", "quick", "--per-platform", "22", "--targets", "24", "--epochs", "2", "--vae-steps", "200",
+        "--em-iterations", "10", "--oracle-steps", "100"]
 
 
 def test_mean_ci95():
     m, lo, hi = mean_ci95([1.0, 2.0, 3.0, 4.0])
     assert m == 2.5 and lo < m < hi
-    assert hi - m == pytest.approx(3.182 * np.std([1, 2, 3, 4], ddof=1) / 2)
+    # t(0.975) from a printed table: 3.182 at 3 degrees of freedom, 2.040 at 31 (the old code's 1.960 was wrong)
+    assert hi - m == pytest.approx(3.182 * np.std([1, 2, 3, 4], ddof=1) / 2, rel=2e-4)
+    x = np.arange(32.0)
+    m, lo, hi = mean_ci95(x)
+    assert hi - m == pytest.approx(2.040 * np.std(x, ddof=1) / np.sqrt(32), rel=5e-4)
     assert mean_ci95([2.0]) == (2.0, 2.0, 2.0)
 
 

@@ -45,3 +45,11 @@ class FileFormatError(ArmfleetError, OSError):
 
 class PlanningError(ArmfleetError, RuntimeError):
     """The planner found no valid path."""
+
+
+class OutputError(ArmfleetError, OSError):
+    """An output path that a command may not write: another user's files, an existing output without
+    ``--overwrite``, an unwritable place, or a path another armfleet command is writing."""
+
+    def __str__(self) -> str:  # OSError would format (errno, strerror)
+        return str(self.args[0])

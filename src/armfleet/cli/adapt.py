@@ -3,31 +3,24 @@ joint trajectories."""
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import io
 import json
 import warnings
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import jax
 import numpy as np
 import tyro
 
-from armfleet.cli.common import err, out
+from armfleet.cli.common import err, out, progress_bar
 from armfleet.data.demos import load_demos
-from armfleet.errors import ConfigError, FileFormatError, UnreachableError
-from armfleet.io import atomic_write_bytes, atomic_write_text
-from armfleet.planning.collision import collision_model
-from armfleet.planning.trajectory import check_commands
-from armfleet.robots.ik import IKConfig, solve_ik
+from armfleet.data.trajectories import check_format, read_trajectories, write_trajectories
+from armfleet.errors import ConfigError, FileFormatError
+from armfleet.io import check_file, claim_directory, claim_file
 from armfleet.robots.importer import import_robot
 from armfleet.robots.robot import Robot
 from armfleet.validate import check_array
-
-#: a predicted end position this far from its goal is checked for reachability with IK
-REACH_CHECK_M = 0.02
 
 
 def _warnings_to_stderr():
@@ -42,21 +35,31 @@ class ImportRobot:
     """A robot description (JSON) from any URDF serial chain of 7 revolute or continuous joints."""
 
     urdf: tyro.conf.Positional[Path]
-    base_link: str = ""
-    tip_link: str = ""
+    """the URDF file"""
+    base_link: str
+    """the link the chain starts at (the robot's base, e.g. panda_link0)"""
+    tip_link: str
+    """the link whose origin is the tool point (e.g. a tool or flange link)"""
     out: Path = Path("robot.json")
+    """the robot description to write (JSON)"""
+    overwrite: bool = False
+    """replace an existing --out file"""
     base_xyz: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """the base link's position in the world (m)"""
     base_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    home: tuple[float, float, float, float, float, float, float] | None = None
+    """the base link's orientation in the world (roll, pitch, yaw, rad)"""
+    home: Annotated[tuple[float, float, float, float, float, float, float] | None,
+                    tyro.conf.arg(metavar="Q1 Q2 Q3 Q4 Q5 Q6 Q7")] = None
     """home posture (rad); default the middle of the joint ranges"""
-    name: str | None = None
+    name: Annotated[str | None, tyro.conf.arg(metavar="NAME")] = None
+    """the robot's name; default the URDF's"""
 
     def run(self) -> None:
-        if not self.base_link or not self.tip_link:
-            raise ConfigError("give the chain with --base-link LINK --tip-link LINK")
+        check_file(self.out, overwrite=self.overwrite)
         robot = import_robot(self.urdf, base_link=self.base_link, tip_link=self.tip_link, base_xyz=self.base_xyz,
                              base_rpy=self.base_rpy, home=self.home, name=self.name)
-        robot.save(self.out)
+        with claim_file(self.out, overwrite=self.overwrite):
+            robot.save(self.out, overwrite=self.overwrite)
         out.print(f"{robot.name}: 7 joints {list(robot.joint_names)}, home tool point "
                   f"{np.round(robot.fk(robot.home), 4).tolist()} m -> {self.out}")
 
@@ -69,34 +72,45 @@ class Adapt:
     model: Path
     """an `armfleet reproduce` run directory or an `armfleet meta-train` output"""
     robot: Path
+    """the robot description (`armfleet robots import`)"""
     demos: Path
+    """the demonstrations (.npz, .csv or .json), recorded from the robot's home"""
     out: Path
+    """the adapted policy directory to write (new, or an earlier `adapt` output with --overwrite)"""
     keep: Literal["best", "all"] = "best"
     """best: the sample with the lowest support loss; all: all 20"""
     seed: int = 0
+    """seed of the sampled task latents"""
+    overwrite: bool = False
+    """replace an earlier `adapt` output at --out"""
 
     def run(self) -> None:
-        from armfleet.policy.adapted import adapt_robot, load_model, save_adapted
+        from armfleet.policy.adapted import ADAPTED_KIND, adapt_robot, load_model, save_adapted
 
         _warnings_to_stderr()
         robot = Robot.load(self.robot)
         joints, ends = load_demos(self.demos, robot)
-        model = load_model(self.model)
-        states, summary = adapt_robot(model, robot, joints, ends, key=jax.random.PRNGKey(self.seed), keep=self.keep)
-        save_adapted(self.out, model, robot, states, summary)
-        if summary["warning"]:
-            err.print(f"warning: {summary['warning']}")
+        with claim_directory(self.out, ADAPTED_KIND, overwrite=self.overwrite):
+            model = load_model(self.model)
+            states, summary, robot = adapt_robot(model, robot, joints, ends, key=jax.random.PRNGKey(self.seed),
+                                                 keep=self.keep)
+            save_adapted(self.out, model, robot, states, summary, overwrite=self.overwrite)
+        for warning in summary["warnings"]:
+            err.print(f"warning: {warning}", markup=False)
         fit = [d["end_error_m"] * 100 for d in summary["per_demo"]]
         out.print(f"adapted {summary['method']} to {robot.name} from {summary['demonstrations']} demonstrations: "
-                  f"demo end errors {np.round(fit, 2).tolist()} cm, end spread across samples "
-                  f"{summary['end_spread_m'] * 100:.2f} cm -> {self.out}")
+                  f"demo end errors {np.round(fit, 2).tolist()} cm; the {summary['samples']} sampled policies' end "
+                  f"positions spread by {summary['end_spread_m'] * 100:.2f} cm (the model's own uncertainty) "
+                  f"-> {self.out}", markup=False)
 
 
 def parse_goals(spec: str) -> np.ndarray:
-    """Goals from a file (.npy, .npz with 'goals', .csv x,y,z, .json list) or 'x,y,z[;x,y,z...]'."""
+    """Goals (G, 3) in metres from a file (.npy, .npz with 'goals', .csv x,y,z, .json list) or 'x,y,z[;x,y,z...]'."""
     path = Path(spec)
     try:
-        if path.suffix.lower() in (".npy", ".npz", ".csv", ".json") and path.exists():
+        if path.suffix.lower() in (".npy", ".npz", ".csv", ".json"):
+            if not path.exists():
+                raise FileFormatError(f"goals file {spec!r} does not exist: check the path")
             if path.suffix.lower() == ".npy":
                 goals = np.load(path, allow_pickle=False)
             elif path.suffix.lower() == ".npz":
@@ -105,112 +119,71 @@ def parse_goals(spec: str) -> np.ndarray:
             elif path.suffix.lower() == ".csv":
                 goals = np.loadtxt(path, delimiter=",", ndmin=2)
             else:
-                goals = np.asarray(json.loads(path.read_text()), dtype=float)
+                goals = json.loads(path.read_text())
+                if not isinstance(goals, list):
+                    raise ValueError(f"the JSON holds a {type(goals).__name__}, expected a list of [x, y, z]")
         else:
-            goals = np.array([[float(v) for v in part.split(",")] for part in spec.split(";") if part.strip()])
-    except (OSError, ValueError, KeyError) as exc:
+            goals = [[float(v) for v in part.split(",")] for part in spec.split(";") if part.strip()]
+    except (OSError, EOFError, ValueError, KeyError, TypeError) as exc:
+        if isinstance(exc, FileFormatError):
+            raise
         raise FileFormatError(f"cannot read goals {spec!r} ({exc}): give 'x,y,z' in metres or a file of them") from exc
-    return check_array(np.atleast_2d(goals), name="goals", tail=(3,))
-
-
-def write_trajectories(path: Path, robot: Robot, commands, duration: float, extra: dict) -> None:
-    suffix = path.suffix.lower()
-    times = np.linspace(0.0, duration, commands.shape[1] + 1)[1:]
-    if suffix == ".npz":
-        buf = io.BytesIO()
-        np.savez(buf, joints=commands, time_from_start=times, **extra)
-        atomic_write_bytes(path, buf.getvalue())
-    elif suffix == ".csv":
-        buf = io.StringIO()
-        writer = csv.writer(buf)
-        writer.writerow(["goal", "step", "time_from_start", *robot.joint_names])
-        for g, traj in enumerate(commands):
-            for k, q in enumerate(traj):
-                writer.writerow([g, k, f"{times[k]:.6f}", *(f"{v:.9f}" for v in q)])
-        atomic_write_text(path, buf.getvalue())
-    elif suffix == ".json":
-        msgs = [{"joint_names": list(robot.joint_names),
-                 "points": [{"positions": q.tolist(), "time_from_start": {"sec": int(t), "nanosec": int(round(
-                     (t - int(t)) * 1e9))}} for q, t in zip(traj, times)]} for traj in commands]
-        atomic_write_text(path, json.dumps({"trajectories": msgs, **{k: np.asarray(v).tolist()
-                                                                      for k, v in extra.items()}}, indent=1))
-    else:
-        raise ConfigError(f"unknown output format {suffix!r}: use .npz, .csv or .json")
+    goals = check_array(goals, name="goals", tail=(3,))
+    if goals.ndim == 1:
+        goals = goals[None]
+    if goals.ndim != 2 or len(goals) == 0:
+        raise ConfigError(f"goals {spec!r} hold no goal: give one or more 'x,y,z' in metres")
+    return goals
 
 
 @dataclasses.dataclass(frozen=True)
 class Act:
-    """Joint trajectories for goals, checked against the robot's limits and collision model before writing."""
+    """Joint trajectories for goals, each checked against the robot's limits, speeds, collision model and the
+    accuracy threshold before anything is written (see armfleet.policy.act)."""
 
     policy: Path
+    """an adapted policy directory (`armfleet adapt`)"""
     goals: str
     """a file (.npy, .npz 'goals', .csv, .json) or 'x,y,z[;x,y,z]' in metres, world frame"""
     out: Path
+    """the trajectory file to write: .npz, .csv or .json (ROS JointTrajectory messages)"""
     duration: float = 5.0
-    """seconds from home to the last command"""
+    """seconds from home to the last command, in (0, 3600]"""
     clip: bool = False
     """clip commands beyond the position limits (and mark them) instead of refusing"""
+    max_error_cm: float = 3.0
+    """refuse a trajectory whose predicted end position misses its goal by more than this (cm)"""
+    partial: bool = False
+    """when some goals are refused, write the accepted ones (with their goal indices) instead of nothing"""
+    overwrite: bool = False
+    """replace an existing --out file"""
 
     def run(self) -> None:
+        from armfleet.policy.act import ActConfig, format_point, plan_actions
         from armfleet.policy.adapted import load_adapted
 
-        if self.duration <= 0:
-            raise ConfigError(f"--duration must be positive, got {self.duration}")
+        cfg = ActConfig(duration=self.duration, clip=self.clip, max_error=self.max_error_cm / 100)
+        check_format(self.out)
+        check_file(self.out, overwrite=self.overwrite)
         policy = load_adapted(self.policy)
-        robot = policy.robot
         goals = parse_goals(self.goals)
-        commands = policy.commands(goals)
-        clipped = np.zeros(len(goals), bool)
-        if self.clip:
-            before = commands
-            commands = np.clip(commands, robot.lower, robot.upper)
-            clipped = np.any(before != commands, axis=(1, 2))
-        ends = robot.fk(commands[:, -1])
-        errors = np.linalg.norm(ends - goals, axis=-1)
-        far = np.flatnonzero(errors > REACH_CHECK_M)
-        if far.size:
-            _, ik_err = solve_ik([robot], goals[far], key=jax.random.PRNGKey(0), cfg=IKConfig())
-            for g, e in zip(far, ik_err[0]):
-                if e > IKConfig().tolerance:
-                    raise UnreachableError(f"goal {g} {np.round(goals[g], 4).tolist()} is out of reach of "
-                                           f"{robot.name} ({e:.3f} m short): choose goals in its workspace")
-        model = collision_model(robot)
-        refused = [(g, why) for g in range(len(goals))
-                   if (why := check_commands(robot, commands[g], model, duration=self.duration)) is not None]
-        if refused:
-            reasons = "; ".join(f"goal {g}: {why}" for g, why in refused[:5])
-            raise ConfigError(f"{len(refused)} of {len(goals)} trajectories refused, nothing written ({reasons})"
-                              + ("" if self.clip else "; --clip clips position-limit violations"))
-        write_trajectories(self.out, robot, commands, self.duration,
-                           {"goals": goals, "predicted_end_positions": ends, "predicted_error_m": errors,
-                            "clipped": clipped})
-        for g in range(len(goals)):
-            mark = " (clipped)" if clipped[g] else ""
-            out.print(f"goal {g}: predicted end {np.round(ends[g], 4).tolist()}, error {errors[g] * 100:.2f} cm{mark}")
-        err.print(f"wrote {len(goals)} checked trajectories to {self.out}")
-
-
-def read_trajectories(path: Path) -> tuple[np.ndarray, float | None]:
-    suffix = path.suffix.lower()
-    try:
-        if suffix == ".npz":
-            with np.load(path, allow_pickle=False) as npz:
-                joints = npz["joints"]
-                duration = float(npz["time_from_start"][-1]) if "time_from_start" in npz else None
-        elif suffix == ".json":
-            data = json.loads(path.read_text())
-            msgs = data["trajectories"]
-            joints = np.array([[p["positions"] for p in m["points"]] for m in msgs])
-            last = msgs[0]["points"][-1]["time_from_start"]
-            duration = last["sec"] + last["nanosec"] * 1e-9
-        else:
-            raise FileFormatError(f"unknown trajectory format {suffix!r}: give the .npz or .json of `armfleet act`")
-    except (OSError, KeyError, ValueError, IndexError) as exc:
-        raise FileFormatError(f"cannot read trajectories {str(path)!r} ({exc})") from exc
-    joints = np.asarray(joints, float)
-    if joints.ndim == 2:
-        joints = joints[None]
-    return joints, duration
+        with claim_file(self.out, overwrite=self.overwrite):
+            plan = plan_actions(policy, goals, cfg)
+            for g, why in plan.refused:
+                err.print(f"refused goal {g} {format_point(goals[g])}: {why}", markup=False)
+            accepted = plan.accepted
+            if len(accepted) == 0 or (plan.refused and not self.partial):
+                raise ConfigError(
+                    f"{len(plan.refused)} of {len(goals)} goals refused (listed above), nothing written"
+                    + (f": pass --partial to write the {len(accepted)} accepted trajectories" if len(accepted) else "")
+                )
+            n = write_trajectories(self.out, policy.robot.joint_names, plan, cfg.duration, overwrite=self.overwrite)
+        for g in accepted:
+            mark = " (clipped)" if plan.clipped[g] else ""
+            out.print(f"goal {g}: predicted end {format_point(plan.end[g])}, error {plan.error[g] * 100:.2f} cm{mark}",
+                      markup=False)
+        refused = f", {len(plan.refused)} goals refused" if plan.refused else ""
+        err.print(f"wrote {n} checked {'trajectory' if n == 1 else 'trajectories'} to {self.out}{refused}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -218,25 +191,66 @@ class Simulate:
     """Play trajectories in MuJoCo; report final tool positions and tracking error; optionally render a video."""
 
     robot: Path
+    """the robot description (`armfleet robots import`)"""
     trajectory: Path
-    video: Path | None = None
+    """a trajectory file of `armfleet act` (.npz, .csv or .json)"""
+    video: Annotated[Path | None, tyro.conf.arg(metavar="FILE")] = None
     """.gif (or .mp4 with ffmpeg); a still frame is written beside it as .png"""
-    duration: float | None = None
+    duration: Annotated[float | None, tyro.conf.arg(metavar="SECONDS")] = None
     """seconds; default the trajectory file's time_from_start, else 5"""
+    overwrite: bool = False
+    """replace existing --video and still files"""
 
     def run(self) -> None:
-        from armfleet.robots.sim import simulate
+        from armfleet.policy.act import MAX_DURATION
+        from armfleet.robots.sim import VIDEO_TRAJECTORIES, simulate
         from armfleet.validate import check_joints
 
+        if self.video is not None:
+            if self.video.suffix.lower() not in (".gif", ".mp4"):
+                raise ConfigError(f"unknown video format {self.video.suffix!r}: use .gif or .mp4")
+            check_file(self.video, overwrite=self.overwrite)
+            check_file(self.video.with_suffix(".png"), overwrite=self.overwrite)
         robot = Robot.load(self.robot)
-        joints, duration = read_trajectories(self.trajectory)
+        joints, duration, goals = read_trajectories(self.trajectory, with_goals=True)
         check_joints(joints, name="trajectory joints")
-        duration = self.duration or duration or 5.0
-        finals, worst = simulate(robot, joints, duration=duration, video=self.video)
+        duration = self.duration if self.duration is not None else (duration or 5.0)
+        if not (np.isfinite(duration) and 0 < duration <= MAX_DURATION):
+            raise ConfigError(f"--duration {duration} is not a time in (0, {MAX_DURATION:g}] seconds")
+        with progress_bar() as update:
+            def tick(done, total):
+                update("simulate", done, total, "MuJoCo playback")
+
+            if self.video is not None:
+                with claim_file(self.video, overwrite=self.overwrite):
+                    finals, worst = simulate(robot, joints, duration=duration, video=self.video, goals=goals,
+                                             overwrite=self.overwrite, progress=tick)
+            else:
+                finals, worst = simulate(robot, joints, duration=duration, goals=goals, progress=tick)
         expected = robot.fk(joints[:, -1])
         for g, (f, e) in enumerate(zip(finals, expected)):
             out.print(f"trajectory {g}: final tool {np.round(f, 4).tolist()} m, {np.linalg.norm(f - e) * 1000:.2f} mm "
                       "from the commanded posture's FK")
         out.print(f"largest joint tracking error after settling: {worst:.2e} rad")
         if self.video:
-            err.print(f"wrote {self.video}")
+            err.print(f"wrote {self.video} (the first {min(len(joints), VIDEO_TRAJECTORIES)} trajectories) and the "
+                      f"still {self.video.with_suffix('.png')} (the first one's reached pose, goals in green)")
+
+
+@dataclasses.dataclass(frozen=True)
+class Models:
+    """The meta-models that ship with armfleet: `armfleet adapt --model NAME` uses one with no training."""
+
+    def run(self) -> None:
+        from armfleet.pretrained import available
+
+        models = available()
+        if not models:
+            out.print("no model ships with this installation")
+        for m in models:
+            err_cm = m.get("novel_robot_error_cm", {}).get("mean")
+            size = sum(p.stat().st_size for p in m["path"].rglob("*") if p.is_file()) / 1e6
+            out.print(f"{m['name']}: method {m['method']}, trained on {len(m.get('train_robots', []))} robots "
+                      f"({m.get('made_by', '?')}, commit {m.get('commit', '?')}), mean reaching error on its run's "
+                      f"novel robots {err_cm:.2f} cm, {size:.1f} MB, {m['path']}" if err_cm is not None else
+                      f"{m['name']}: method {m['method']}, {size:.1f} MB, {m['path']}", markup=False)

@@ -2,13 +2,24 @@
 
 from __future__ import annotations
 
+import shlex
+import sys
 from contextlib import contextmanager
 
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-out = Console(width=None if __import__("sys").stdout.isatty() else 140)
-err = Console(stderr=True)
+#: results on stdout, never wrapped (scripts read these lines); logs and progress on stderr
+out = Console(soft_wrap=True, highlight=False, width=None if sys.stdout.isatty() else 200)
+err = Console(stderr=True, soft_wrap=True, highlight=False)
+
+
+#: the command line being run (set by :func:`armfleet.cli.main.main`), recorded in what it writes
+COMMAND_LINE = ["armfleet"]
+
+
+def command_line() -> str:
+    return shlex.join(COMMAND_LINE)
 
 
 @contextmanager

@@ -11,6 +11,8 @@ from rich.table import Table
 
 from armfleet.cli.common import err, out, progress_bar
 from armfleet.data import GenerateConfig, TargetConfig, generate, summarize
+from armfleet.data.dataset import DATASET_KIND
+from armfleet.io import claim_directory
 
 
 @dataclasses.dataclass(frozen=True)
@@ -18,7 +20,7 @@ class Generate:
     """Generate the fleet's reaching trajectories (robots, shared targets, 14-step joint trajectories)."""
 
     out: Path
-    """output directory (replaced atomically if it exists)"""
+    """output directory: new, or an earlier dataset with --overwrite (replaced atomically)"""
     platforms: str = "yumi,gen3,panda,baxter"
     """comma-separated platforms"""
     per_platform: int = 100
@@ -26,10 +28,13 @@ class Generate:
     targets: int = 200
     """goal positions shared by every robot"""
     seed: int = 0
+    """seed of the link-length variants and the targets"""
     planner: Literal["auto", "straight", "rrt"] = "auto"
     """auto: straight joint-space motion when valid, RRTConnect otherwise"""
     planar: bool = False
     """targets on a plane at fixed height (the paper's 2-D variant)"""
+    overwrite: bool = False
+    """replace an earlier dataset at --out"""
 
     def config(self) -> GenerateConfig:
         return GenerateConfig(
@@ -41,9 +46,10 @@ class Generate:
     def run(self) -> None:
         cfg = self.config()
         start = time.perf_counter()
-        with progress_bar() as update:
-            ds = generate(cfg, progress=update)
-        ds.save(self.out)
+        with claim_directory(self.out, DATASET_KIND, overwrite=self.overwrite):
+            with progress_bar() as update:
+                ds = generate(cfg, progress=update)
+            ds.save(self.out, overwrite=self.overwrite)
         err.print(f"wrote {self.out} in {time.perf_counter() - start:.1f} s")
         print_summary(ds)
 

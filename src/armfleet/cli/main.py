@@ -7,14 +7,16 @@ import sys
 
 import tyro
 
-from armfleet.cli.adapt import Act, Adapt, ImportRobot, Simulate
+from armfleet.cli import common
+
+from armfleet.cli.adapt import Act, Adapt, ImportRobot, Models, Simulate
 from armfleet.cli.generate import Generate
 from armfleet.cli.reproduce import Reproduce
 from armfleet.cli.train import MetaTrain, TrainPolicy, TrainVAE
 from armfleet.errors import ArmfleetError
 
 COMMANDS = {"generate": Generate, "train-vae": TrainVAE, "train-policy": TrainPolicy, "meta-train": MetaTrain,
-            "reproduce": Reproduce, "adapt": Adapt, "act": Act, "simulate": Simulate}
+            "reproduce": Reproduce, "adapt": Adapt, "act": Act, "simulate": Simulate, "models": Models}
 
 
 ROBOTS = {"import": ImportRobot}
@@ -27,16 +29,21 @@ class RobotsHelp:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if argv[:1] == ["robots"]:  # the one nested group; RobotsHelp only lists it in `armfleet --help`
-        command = tyro.extras.subcommand_cli_from_dict(ROBOTS, args=argv[1:], prog="armfleet robots")
-    else:
-        command = tyro.extras.subcommand_cli_from_dict({**COMMANDS, "robots": RobotsHelp}, args=argv,
-                                                       prog="armfleet")
-    try:
+    common.COMMAND_LINE[:] = ["armfleet", *argv]
+    try:  # parsing too: the configs validate themselves when tyro builds them
+        if argv[:1] == ["robots"]:  # the one nested group; RobotsHelp only lists it in `armfleet --help`
+            command = tyro.extras.subcommand_cli_from_dict(ROBOTS, args=argv[1:], prog="armfleet robots",
+                                                           description="Robot descriptions.")
+        else:
+            command = tyro.extras.subcommand_cli_from_dict({**COMMANDS, "robots": RobotsHelp}, args=argv,
+                                                           prog="armfleet")
         command.run()
     except ArmfleetError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("error: interrupted; finished work is kept and a rerun resumes where it can", file=sys.stderr)
+        return 130
     return 0
 
 

@@ -5,34 +5,49 @@ from __future__ import annotations
 import dataclasses
 import time
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
+import tyro
 from rich.table import Table
 
-from armfleet.cli.common import err, out, progress_bar
+from armfleet.cli.common import command_line, err, out, progress_bar
 from armfleet.data import TargetConfig
 from armfleet.eval import PRESETS, reproduce
 
 
 @dataclasses.dataclass(frozen=True)
 class Reproduce:
-    """Run scenarios (a)-(d) for ours, MAML, VERSA, AVI, no-adaptation and oracle; write results and report."""
+    """Run scenarios (a)-(d) for ours, MAML, VERSA, AVI (and blr on request), no-adaptation and oracle; write
+    results and report. An interrupted run resumes where it stopped when run again with the same options."""
 
     out: Path
+    """the run directory: new, or an earlier run of the same options, which resumes where it stopped"""
     preset: Literal["quick", "paper"] = "quick"
-    per_platform: int | None = None
+    """quick: a smoke run of the whole protocol at reduced size (4 x 24 robots, 150 epochs; about 3 min on 2 cores;
+    its numbers say nothing about the method); paper: the paper's sizes (400 robots, 200 targets, 1000 epochs;
+    about 20 min)"""
+    per_platform: Annotated[int | None, tyro.conf.arg(metavar="INT")] = None
     """override the preset's robots per platform"""
-    targets: int | None = None
+    targets: Annotated[int | None, tyro.conf.arg(metavar="INT")] = None
     """override the preset's targets"""
-    epochs: int | None = None
+    epochs: Annotated[int | None, tyro.conf.arg(metavar="INT")] = None
     """override the preset's meta-training epochs"""
-    n_test: int | None = None
+    n_test: Annotated[int | None, tyro.conf.arg(metavar="INT")] = None
     """override the novel robots per platform"""
-    methods: str | None = None
-    """comma-separated subset of ours,maml,versa,avi"""
-    scenarios: str | None = None
+    vae_steps: Annotated[int | None, tyro.conf.arg(metavar="INT")] = None
+    """override the preset's VAE training steps"""
+    em_iterations: Annotated[int | None, tyro.conf.arg(metavar="INT")] = None
+    """override the preset's EM iterations of the sub-policy"""
+    oracle_steps: Annotated[int | None, tyro.conf.arg(metavar="INT")] = None
+    """override the preset's Adam steps of the oracle decoders"""
+    methods: Annotated[str | None, tyro.conf.arg(metavar="LIST")] = None
+    """comma-separated subset of ours,maml,versa,avi (the default: the paper's four), and blr"""
+    scenarios: Annotated[str | None, tyro.conf.arg(metavar="LIST")] = None
     """comma-separated subset of a,b,c,d10,d20"""
     seed: int = 0
+    """seed of the dataset, the trainings, the demonstrations and the samples"""
+    overwrite: bool = False
+    """start afresh in a run directory that holds a run of another config"""
 
     def config(self):
         cfg = PRESETS[self.preset]
@@ -46,6 +61,12 @@ class Reproduce:
             changes["train"] = dataclasses.replace(cfg.train, epochs=self.epochs)
         if self.n_test is not None:
             changes["n_test"] = self.n_test
+        if self.vae_steps is not None:
+            changes["vae"] = dataclasses.replace(cfg.vae, steps=self.vae_steps)
+        if self.em_iterations is not None:
+            changes["policy"] = dataclasses.replace(cfg.policy, iterations=self.em_iterations)
+        if self.oracle_steps is not None:
+            changes["oracle_steps"] = self.oracle_steps
         if self.methods:
             changes["methods"] = tuple(m.strip() for m in self.methods.split(",") if m.strip())
         if self.scenarios:
@@ -53,10 +74,11 @@ class Reproduce:
         return dataclasses.replace(cfg, **changes)
 
     def run(self) -> None:
+        cfg = self.config()  # every option checked before anything is written
         start = time.perf_counter()
         with progress_bar() as update:
-            results = reproduce(self.out, self.config(), preset=self.preset, progress=update,
-                                log=lambda msg: err.log(msg))
+            results = reproduce(self.out, cfg, preset=self.preset, progress=update, log=lambda msg: err.log(msg),
+                                overwrite=self.overwrite, command=command_line())
         err.print(f"finished in {time.perf_counter() - start:.0f} s: {self.out / 'report.md'}")
         print_table(results)
 

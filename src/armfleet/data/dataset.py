@@ -22,6 +22,8 @@ from armfleet.robots.robot import Robot
 
 FORMAT = "armfleet-dataset"
 FORMAT_VERSION = 1
+#: the output kind of a dataset directory (armfleet.io)
+DATASET_KIND = "dataset"
 ARRAYS = ("targets", "trajectories", "end_positions", "valid", "reason", "planner", "ik_error")
 
 
@@ -43,8 +45,9 @@ class Dataset:
             raise FileFormatError(f"robot {name!r} is not in this dataset: it has {names[:6]}...")
         return names.index(name)
 
-    def save(self, directory: str | Path) -> Path:
-        with atomic_directory(directory) as tmp:
+    def save(self, directory: str | Path, *, overwrite: bool = False) -> Path:
+        """Write the dataset (atomically; an existing dataset is replaced only with ``overwrite``)."""
+        with atomic_directory(directory, kind=DATASET_KIND, overwrite=overwrite) as tmp:
             np.savez(tmp / "arrays.npz", **{k: getattr(self, k) for k in ARRAYS})
             (tmp / "robots.json").write_text(json.dumps([r.to_dict() for r in self.robots]) + "\n")
             (tmp / "manifest.json").write_text(json.dumps(self.manifest, indent=1) + "\n")
@@ -66,13 +69,15 @@ def load_dataset(directory: str | Path) -> Dataset:
         robots_json = json.loads((directory / "robots.json").read_text())
         with np.load(directory / "arrays.npz", allow_pickle=False) as npz:
             arrays = {k: npz[k] for k in ARRAYS}
-    except (OSError, ValueError, KeyError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
+    except (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile) as exc:
         raise FileFormatError(f"dataset {str(directory)!r} is corrupt ({exc}): regenerate it") from exc
+    if not isinstance(robots_json, list) or not all(isinstance(d, dict) for d in robots_json):
+        raise FileFormatError(f"dataset {str(directory)!r}: robots.json is not a list of robots: regenerate it")
     robots = [Robot.from_dict(d, source=f"robot {i} of {str(directory)!r}") for i, d in enumerate(robots_json)]
     n_r, n_t = len(robots), len(arrays["targets"])
     expected = {"targets": (n_t, 3), "trajectories": (n_r, n_t, 14, 7), "end_positions": (n_r, n_t, 3),
                 "valid": (n_r, n_t), "reason": (n_r, n_t), "planner": (n_r, n_t), "ik_error": (n_r, n_t)}
-    expected["trajectories"] = (n_r, n_t) + arrays["trajectories"].shape[2:]
+
     for name, shape in expected.items():
         if arrays[name].shape != shape:
             raise FileFormatError(

@@ -8,6 +8,11 @@
 Trajectories of another length T are resampled to 14 commands (linear interpolation in normalised time) with a
 warning. Each demonstration must start near the robot's home (its first command within ``START_TOLERANCE`` rad
 of home in every joint): the meta-model only knows motions from home.
+
+Measured end positions are the truth: a robot's description can be wrong (a longer gripper, a link a few percent
+off), and demonstrations recorded on the real robot are what adaptation is for. They may differ from the
+description's FK of the last command by up to ``MAX_DISCREPANCY``; a larger gap cannot be a gripper or link change
+(it is a wrong base pose, another joint order, or another robot) and is refused.
 """
 
 from __future__ import annotations
@@ -26,7 +31,8 @@ from armfleet.validate import check_array, check_joints
 STEPS = 14
 MAX_DEMOS = 100
 START_TOLERANCE = 0.5
-END_TOLERANCE = 5e-3
+#: measured end positions this far (m) from the description's FK are refused: no gripper or link change explains them
+MAX_DISCREPANCY = 0.10
 
 
 def _read(path: Path):
@@ -41,23 +47,30 @@ def _read(path: Path):
                 return npz["joints"], (npz["end_positions"] if "end_positions" in npz else None)
         if suffix == ".json":
             data = json.loads(path.read_text())
-            return np.asarray(data["joints"], dtype=float), (
-                np.asarray(data["end_positions"], dtype=float) if "end_positions" in data else None)
+            if not isinstance(data, dict) or "joints" not in data:
+                raise FileFormatError(f"{path.name} is not an object with 'joints' (K x T x 7): see `armfleet adapt "
+                                      "--help`")
+            return data["joints"], data.get("end_positions")
         if suffix == ".csv":
-            with path.open() as handle:
-                rows = list(csv.DictReader(handle))
+            with path.open(newline="") as handle:
+                reader = csv.DictReader(handle)
+                rows = list(reader)
+                header = reader.fieldnames or []
             names = [f"q{i}" for i in range(1, 8)]
-            if not rows or any(c not in rows[0] for c in ["demo", "step", *names]):
-                raise FileFormatError(f"{path.name} needs the columns demo,step,q1..q7")
+            if not rows or any(c not in header for c in ["demo", "step", *names]):
+                raise FileFormatError(f"{path.name} needs the columns demo,step,q1..q7 and at least one row")
             demos: dict[int, list] = {}
-            for row in rows:
+            for line, row in enumerate(rows, start=2):
+                if None in row or any(v is None or v == "" for v in row.values()):
+                    raise FileFormatError(f"{path.name} line {line} has {'more' if None in row else 'fewer'} "
+                                          f"values than the header's {len(header)} columns: fix the row")
                 demos.setdefault(int(row["demo"]), []).append([float(row[n]) for n in names])
             lengths = {len(v) for v in demos.values()}
             if len(lengths) != 1:
                 raise ShapeError(f"{path.name}: demonstrations have different lengths {sorted(lengths)}")
             return np.asarray([demos[k] for k in sorted(demos)]), None
-    except (KeyError, ValueError, json.JSONDecodeError, zipfile.BadZipFile, OSError) as exc:
-        if isinstance(exc, ShapeError):
+    except (KeyError, ValueError, EOFError, zipfile.BadZipFile, OSError) as exc:
+        if isinstance(exc, ShapeError | FileFormatError):
             raise
         raise FileFormatError(f"cannot read demonstrations {str(path)!r} ({exc}): see the formats in "
                               "`armfleet adapt --help`") from exc
@@ -72,10 +85,11 @@ def resample(joints: np.ndarray, steps: int = STEPS) -> np.ndarray:
 
 
 def load_demos(path: str | Path, robot) -> tuple[np.ndarray, np.ndarray]:
-    """Checked demonstrations of ``robot``: joints (K, 14, 7) and end positions (K, 3)."""
+    """Checked demonstrations of ``robot``: joints (K, 14, 7) and end positions (K, 3): the measured ones where
+    the file has them, else the description's FK."""
     path = Path(path)
     joints, ends = _read(path)
-    joints = np.asarray(joints, dtype=float)
+    joints = check_array(joints, name="demonstration joints", tail=())
     if joints.ndim != 3 or joints.shape[-1] != 7:
         raise ShapeError(f"demonstration joints have shape {joints.shape}: expected K x T x 7 (7 joints per command)")
     joints = check_joints(joints, name="demonstration joints")
@@ -99,9 +113,11 @@ def load_demos(path: str | Path, robot) -> tuple[np.ndarray, np.ndarray]:
         if ends.shape != (k, 3):
             raise ShapeError(f"end_positions has shape {ends.shape}, expected ({k}, 3)")
         gap = np.linalg.norm(ends - computed, axis=-1)
-        if np.any(gap > END_TOLERANCE):
+        if np.any(gap > MAX_DISCREPANCY):
             bad = int(np.argmax(gap))
             raise ConfigError(
-                f"end_positions[{bad}] is {gap[bad] * 1000:.1f} mm from the FK of its last command: the robot "
-                "description and the demonstrations disagree (wrong base pose or joint order?)")
+                f"end_positions[{bad}] is {gap[bad] * 100:.1f} cm from the FK of its last command, more than a gripper "
+                f"or link change explains ({MAX_DISCREPANCY * 100:.0f} cm): check the robot's base pose (--base-xyz, "
+                "--base-rpy at import), its joint order and that the demonstrations are of this robot")
+        return joints, ends
     return joints, computed

@@ -39,6 +39,11 @@ class GenerateConfig:
             raise ConfigError("no platforms given: name at least one of " + ", ".join(PLATFORMS))
         for p in self.platforms:
             check_platform(p)
+        if len(set(self.platforms)) != len(self.platforms):
+            raise ConfigError(f"platforms {','.join(self.platforms)} name one twice: robot names would repeat; "
+                              "list each platform once")
+        if isinstance(self.per_platform, bool) or not isinstance(self.per_platform, int) or self.per_platform < 1:
+            raise ConfigError(f"--per-platform {self.per_platform} must be at least 1")
         if self.planner not in PLANNERS:
             raise ConfigError(f"unknown planner {self.planner!r}: choose one of {', '.join(PLANNERS)}")
 

@@ -4,15 +4,11 @@ from __future__ import annotations
 
 import math
 
-import jax
-import jax.numpy as jnp
 import numpy as np
+from scipy import stats
 
+from armfleet.meta.methods import predict_many
 from armfleet.models.normalize import denormalize
-
-# two-sided 95% quantiles of Student's t for 1..30 degrees of freedom
-_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,
-         2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042)
 
 
 def mean_ci95(values) -> tuple[float, float, float]:
@@ -22,7 +18,7 @@ def mean_ci95(values) -> tuple[float, float, float]:
     m = float(x.mean())
     if x.size < 2 or np.all(x == x[0]):
         return m, m, m
-    t = _T975[x.size - 2] if x.size - 1 <= len(_T975) else 1.960
+    t = float(stats.t.ppf(0.975, x.size - 1))
     half = t * float(x.std(ddof=1)) / math.sqrt(x.size)
     return m, m - half, m + half
 
@@ -36,8 +32,4 @@ def reaching_errors(robot, trajectories_norm, goals) -> np.ndarray:
     return np.linalg.norm(robot.fk(q) - np.asarray(goals), axis=-1)
 
 
-def predict_many(params, states, alpha, method_cfg):
-    """Normalised trajectories (S, G, 98) of S adapted states for latents alpha (G, 6)."""
-    from armfleet.meta.methods import predict
-
-    return np.asarray(jax.vmap(lambda s: predict(params, s, jnp.asarray(alpha, jnp.float32), method_cfg))(states))
+__all__ = ["mean_ci95", "predict_many", "reaching_errors"]

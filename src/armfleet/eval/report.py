@@ -9,8 +9,8 @@ import numpy as np
 
 from armfleet.io import atomic_write_bytes, atomic_write_text
 
-ORDER = ("ours", "maml", "versa", "avi", "no_adapt", "oracle")
-COLORS = {"ours": "tab:green", "maml": "tab:blue", "versa": "tab:orange", "avi": "tab:purple",
+ORDER = ("ours", "blr", "maml", "versa", "avi", "no_adapt", "oracle")
+COLORS = {"ours": "tab:green", "blr": "tab:olive", "maml": "tab:blue", "versa": "tab:orange", "avi": "tab:purple",
           "no_adapt": "tab:gray", "oracle": "black"}
 PLATFORM_COLORS = {"yumi": "tab:blue", "gen3": "tab:green", "panda": "tab:orange", "baxter": "tab:purple"}
 TITLES = {"a": "(a) train and test within each platform", "b": "(b) train on all platforms",
@@ -30,7 +30,7 @@ def _plt():
 def _save(fig, path: Path) -> None:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    atomic_write_bytes(path, buf.getvalue())
+    atomic_write_bytes(path, buf.getvalue(), overwrite=True)
     _plt().close(fig)
 
 
@@ -72,8 +72,11 @@ def latents(raw: dict, path: Path) -> bool:
             t = np.array(lat["test"])
             ax.scatter(t[:, 0], t[:, 1], s=30, color="red", marker="x", label=f"test {name[2:]}")
         ax.set_title(name, fontsize=9)
+        ax.set_xlabel("z1", fontsize=8)
+        ax.set_ylabel("z2", fontsize=8)
         ax.legend(fontsize=6)
-    fig.suptitle("task latent z (means of q(z | 5 demonstrations)), model 'ours'", fontsize=9)
+    fig.suptitle("task latent z (means of q(z | 5 demonstrations)), model 'ours'", fontsize=9, y=1.04)
+    fig.tight_layout()
     _save(fig, path)
     return True
 
@@ -89,7 +92,9 @@ def curves(raw: dict, path: Path) -> None:
         ax.set_yscale("log")
         ax.set_title(scenario)
         ax.set_xlabel("epoch")
+        ax.set_ylabel("training loss (Eq. 4; log scale)", fontsize=8)
         ax.legend(fontsize=6)
+    fig.tight_layout()
     _save(fig, path)
 
 
@@ -100,7 +105,7 @@ def verdicts(result: dict) -> list[str]:
         return []
     ours = methods["ours"]
     lines = []
-    for m in ("maml", "versa", "avi", "no_adapt"):
+    for m in ("blr", "maml", "versa", "avi", "no_adapt"):
         if m not in methods:
             continue
         other = methods[m]
@@ -118,26 +123,54 @@ def verdicts(result: dict) -> list[str]:
     return lines
 
 
+SMOKE = ("> **This is a smoke run**, not a result: the `quick` preset runs the whole protocol at reduced size "
+         "({robots} robots, {epochs} epochs, {n_test} novel robots per platform) in a few minutes to show that "
+         "everything works. Its numbers are not comparable with the paper preset and say nothing about the "
+         "methods. The real evaluation: `armfleet reproduce --preset paper --out DIR` (about 20 minutes on 2 cores); "
+         "`results/paper/` in the repository holds one.")
+
+
+def _cell(mean: float, ci) -> str:
+    lo, hi = ci
+    return f"{mean:.2f}" if hi - lo < 0.005 else f"{mean:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
 def write_report(out: Path, results: dict, raw: dict) -> None:
     figures = out / "figures"
-    md = ["# armfleet reproduction of Ghadirzadeh, Chen et al. (IROS 2021), Sec. V", "",
-          f"Preset `{results['preset']}`, commit `{results['commit']}`. Made by "
-          f"`armfleet reproduce --preset {results['preset']} --out {out.name}`.", "",
-          "Reaching error (cm): goal -> sub-policy -> alpha -> adapted decoder -> trajectory, executed on the test "
-          "robot (float64 FK at the last command), averaged over held-out goals; per robot the mean and 95% "
-          "confidence interval over the sampled policies (MAML, no-adaptation and oracle: one solution).", "",
-          f"Reference sub-policy (EM) error on the reference robot: {results['policy_reference_error_cm']:.3f} cm. "
-          f"Consistent-latent match distance: mean {1000 * results['match_distance_m']['mean']:.1f} mm, "
-          f"max {1000 * results['match_distance_m']['max']:.1f} mm.", ""]
+    cfg = results["config"]
+    made_by = results.get("command") or f"armfleet reproduce --preset {results['preset']} --out {out}"
+    md = ["# armfleet reproduction of Ghadirzadeh, Chen et al. (IROS 2021), Sec. V", ""]
+    if results["preset"] == "quick":
+        md += [SMOKE.format(robots=len(cfg["data"]["platforms"]) * cfg["data"]["per_platform"],
+                            epochs=cfg["train"]["epochs"], n_test=cfg["n_test"]), ""]
+    md += [f"Preset `{results['preset']}`, commit `{results['commit']}`. Made by `{made_by}`.", "",
+           "Reaching error (cm): goal -> sub-policy -> alpha -> adapted decoder -> trajectory, executed on the test "
+           "robot (float64 FK at the last command), averaged over held-out goals. Test robots: Y = ABB YuMi, "
+           "K = Kinova Gen3, F = Franka Panda, B = Baxter; the number is the novel robot of that platform (link "
+           "lengths never seen in training). Per robot: the mean over the sampled policies and, in brackets, the 95% "
+           "interval over those samples. The interval is over the 20 policies sampled from one training: it shows "
+           "the model's own spread, not how much another training seed would change the number. MAML, "
+           "no-adaptation and the oracle give one solution (no interval). The lowest mean of the meta-learners is "
+           "in bold.", "",
+           "No adaptation drives every robot with the reference robot's own decoder (the nominal YuMi's), so it is "
+           "close to right on YuMi variants and far off on the other platforms; the oracle is a decoder fitted to "
+           "all of the test robot's trajectories.", "",
+           f"Reference sub-policy (EM) error on the reference robot: {results['policy_reference_error_cm']:.3f} cm. "
+           "Each training trajectory is labelled with the action latent of the reference trajectory whose end point "
+           f"is nearest (Sec. IV-D); those end points were on average {1000 * results['match_distance_m']['mean']:.1f}"
+           f" mm apart (at most {1000 * results['match_distance_m']['max']:.1f} mm).", ""]
     for scenario, result in results["scenarios"].items():
         methods = [m for m in ORDER if m in result["methods"]]
         robots = list(result["methods"][methods[0]]["per_robot"])
+        learned = [m for m in methods if m not in ("no_adapt", "oracle")]
+        best = min(learned, key=lambda m: result["methods"][m]["mean_cm"]) if learned else None
         md += [f"## {TITLES[scenario]}", "", "| method | mean | " + " | ".join(robots) + " |",
                "|---|---|" + "---|" * len(robots)]
         for m in methods:
             pr = result["methods"][m]["per_robot"]
-            cells = [f"{pr[r]['mean_cm']:.2f} [{pr[r]['ci95_cm'][0]:.2f}, {pr[r]['ci95_cm'][1]:.2f}]" for r in robots]
-            md.append(f"| {m} | **{result['methods'][m]['mean_cm']:.2f}** | " + " | ".join(cells) + " |")
+            cells = [_cell(pr[r]["mean_cm"], pr[r]["ci95_cm"]) for r in robots]
+            mean = f"{result['methods'][m]['mean_cm']:.2f}"
+            md.append(f"| {m} | {f'**{mean}**' if m == best else mean} | " + " | ".join(cells) + " |")
         md += [""] + verdicts(result) + [""]
         bars(scenario, result, figures / f"scenario_{scenario}.png")
         md += [f"![{scenario}](figures/scenario_{scenario}.png)", ""]
@@ -145,4 +178,4 @@ def write_report(out: Path, results: dict, raw: dict) -> None:
         md += ["## Task latent space (Fig. 7)", "", "![latents](figures/latents.png)", ""]
     curves(raw, figures / "training_curves.png")
     md += ["## Training curves", "", "![curves](figures/training_curves.png)", ""]
-    atomic_write_text(out / "report.md", "\n".join(md) + "\n")
+    atomic_write_text(out / "report.md", "\n".join(md) + "\n", overwrite=True)

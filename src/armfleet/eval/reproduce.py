@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import subprocess
+import shutil
 from pathlib import Path
 
 import jax
@@ -29,15 +29,21 @@ from armfleet.data import GenerateConfig, TargetConfig, generate, load_dataset, 
 from armfleet.errors import ConfigError
 from armfleet.eval.metrics import mean_ci95, predict_many, reaching_errors
 from armfleet.eval.scenarios import SCENARIOS, labels, splits, stack_train_ids
-from armfleet.io import atomic_write_text, read_json
-from armfleet.meta import (METHODS, MethodConfig, Support, TrainConfig, adapt_samples, encode_task, init,
-                           meta_train_runs, task_data, train_oracle)
+from armfleet.provenance import code_commit
+from armfleet.io import atomic_write_text, is_resumable, output_lock, read_json, start_resumable
+from armfleet.meta import (METHODS, PAPER_METHODS, REGISTRY, MethodConfig, Resume, Support, TrainConfig,
+                           adapt_samples, decode_many, encode_task, init, meta_train_runs, task_data, train_oracle)
 from armfleet.models import VAEConfig, train_vae
 from armfleet.policy import PolicyConfig
+from armfleet.policy.adapted import save_model
 from armfleet.policy.reference import train_reference_policy
 from armfleet.policy.reference import load_policy, load_vae, reference_data, save_policy, save_vae
 from armfleet.policy.subpolicy import features, policy_mean
 from armfleet.robots.ik import robot_id
+
+
+#: the output kind of a run directory (armfleet.io)
+RUN_KIND = "reproduce-run"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,7 +55,7 @@ class ReproduceConfig:
     vae: VAEConfig = VAEConfig()
     policy: PolicyConfig = PolicyConfig()
     train: TrainConfig = TrainConfig()
-    methods: tuple[str, ...] = METHODS
+    methods: tuple[str, ...] = PAPER_METHODS
     scenarios: tuple[str, ...] = SCENARIOS
     n_test: int = 3
     shots: int = 5
@@ -68,6 +74,17 @@ class ReproduceConfig:
                 raise ConfigError(f"unknown scenario {s!r}: choose from {', '.join(SCENARIOS)}")
         if self.shots != 5:
             raise ConfigError("the meta-learners' encoder takes exactly 5 demonstrations (shots = 5)")
+        if self.oracle_steps < 1:
+            raise ConfigError(f"--oracle-steps {self.oracle_steps} must be at least 1")
+        if self.n_test < 1:
+            raise ConfigError(f"--n-test {self.n_test} must be at least 1 novel robot per platform")
+        extra = max([int(s[1:]) for s in self.scenarios if s.startswith("d")] + [1])
+        if self.data.per_platform < self.n_test + extra:
+            raise ConfigError(f"--per-platform {self.data.per_platform} leaves too few training robots: "
+                              f"{self.n_test} novel robots per platform and {extra} to train on "
+                              f"({', '.join(self.scenarios)}) need at least {self.n_test + extra}")
+        if len(self.data.platforms) < 2 and any(s[0] in "cd" for s in self.scenarios):
+            raise ConfigError("scenarios c and d leave a platform out: they need at least two platforms")
 
 
 PRESETS = {
@@ -88,42 +105,32 @@ PRESETS = {
 }
 
 
-def _commit() -> str:
-    """The code's git commit when the run starts (``-dirty`` with uncommitted changes), or "unknown"."""
-    def git(*args):
-        return subprocess.run(["git", *args], capture_output=True, text=True, cwd=Path(__file__).parent,
-                              timeout=5).stdout.strip()
-
-    try:
-        head = git("rev-parse", "--short", "HEAD")
-        dirty = git("status", "--porcelain", "--untracked-files=no")
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    return (head + ("-dirty" if dirty else "")) if head else "unknown"
-
-
 class Run:
     """The state of one run directory; each ``unit_*`` method is idempotent."""
 
-    def __init__(self, out: Path, cfg: ReproduceConfig, progress=None, log=None):
+    def __init__(self, out: Path, cfg: ReproduceConfig, progress=None, log=None, overwrite: bool = False):
         self.out, self.cfg = Path(out), cfg
         self.progress = progress or (lambda *a: None)
         self.log = log or (lambda msg: None)
         self.key = jax.random.PRNGKey(cfg.seed)
-        self.commit = _commit()
-        self.out.mkdir(parents=True, exist_ok=True)
+        self.commit = code_commit()
         stored = self.out / "config.json"
         mine = to_jsonable(cfg)
-        if stored.exists() and read_json(stored, what="run config") != mine:
-            raise ConfigError(f"{str(self.out)!r} holds a run of another config: pick a new --out or delete it")
-        atomic_write_text(stored, json.dumps(mine, indent=1) + "\n")
+        if is_resumable(self.out, RUN_KIND) and not overwrite:  # a run directory of this config resumes
+            if stored.exists() and read_json(stored, what="run config") != mine:
+                raise ConfigError(f"{str(self.out)!r} holds a run of another config: pass --overwrite to start "
+                                  "afresh there, or choose a new --out")
+        else:
+            start_resumable(self.out, RUN_KIND, overwrite=overwrite)
+        atomic_write_text(stored, json.dumps(mine, indent=1) + "\n", overwrite=True)
 
     # ------------------------------------------------------------ shared inputs
     def unit_data(self):
         path = self.out / "data"
         if not (path / "manifest.json").exists():
             self.log("generating the dataset")
-            generate(dataclasses.replace(self.cfg.data, seed=self.cfg.seed), progress=self.progress).save(path)
+            generate(dataclasses.replace(self.cfg.data, seed=self.cfg.seed), progress=self.progress).save(
+                path, overwrite=True)
         else:
             self.log("dataset: done, skipped")
         self.ds = load_dataset(path)
@@ -135,7 +142,7 @@ class Run:
             ref = reference_data(self.ds.targets, seed=self.cfg.seed, box=self._box(),
                                  extra=self.cfg.reference_targets)
             save_vae(vae_dir, train_vae(ref.tau, key=jax.random.fold_in(self.key, 10), cfg=self.cfg.vae), ref,
-                     self.cfg.vae)
+                     self.cfg.vae, overwrite=True)
         self.vae, self.ref = load_vae(vae_dir)
         box = self._box()
         if not (pol_dir / "config.json").exists():
@@ -143,7 +150,8 @@ class Run:
             curve = []
             policy = train_reference_policy(self.vae, self.ref, box, key=jax.random.fold_in(self.key, 11),
                                             cfg=self.cfg.policy, log=lambda m: curve.append(m["mean_reward_m"]))
-            save_policy(pol_dir, policy, config={"policy": to_jsonable(self.cfg.policy), "curve": curve})
+            save_policy(pol_dir, policy, config={"policy": to_jsonable(self.cfg.policy), "curve": curve},
+                        overwrite=True)
         self.policy, _ = load_policy(pol_dir)
         self.data, self.match = task_data(self.ds, self.vae, self.ref)
         self.goals = sample_targets(TargetConfig(count=self.cfg.held_out_goals, center=tuple(box[0]),
@@ -177,15 +185,14 @@ class Run:
             return read_json(path, what="unit result")
         self.log("baselines: no adaptation and oracle")
         result = {"no_adapt": {}, "oracle": {}}
-        ref_traj = predict_many({}, jnp.asarray(self.vae["decoder"])[None], self.goal_alpha, MethodConfig("avi"))
+        ref_traj = decode_many(jnp.asarray(self.vae["decoder"])[None], self.goal_alpha)
         for r, label in self.labels.items():
             result["no_adapt"][label] = self._errors_cm(r, ref_traj)
             phi = train_oracle(self.data.alpha[r], self.data.tau[r], self.data.valid[r],
                                key=jax.random.fold_in(self.key, robot_id(self.ds.robots[r])),
                                steps=self.cfg.oracle_steps)
-            result["oracle"][label] = self._errors_cm(r, predict_many({}, phi[None], self.goal_alpha,
-                                                                      MethodConfig("avi")))
-        atomic_write_text(path, json.dumps(result) + "\n")
+            result["oracle"][label] = self._errors_cm(r, decode_many(phi[None], self.goal_alpha))
+        atomic_write_text(path, json.dumps(result) + "\n", overwrite=True)
         return result
 
     # ------------------------------------------------------------ meta-learners
@@ -206,28 +213,56 @@ class Run:
         else:
             self.log(f"{scenario}/{method}: training {len(ids)} run(s) on {ids.shape[1]} robots each")
             curve = []
-            params = meta_train_runs(mcfg, self.cfg.train, self.data, ids, keys=keys, log=curve.append)
+            resume = Resume(unit / "resume", fingerprint={"method": to_jsonable(mcfg),
+                                                          "train": to_jsonable(self.cfg.train),
+                                                          "splits": [s.name for s in split_list]})
+            params = meta_train_runs(mcfg, self.cfg.train, self.data, ids, keys=keys, log=curve.append,
+                                     resume=resume)
             save_checkpoint(ck, params, kind="meta-runs",
                             config={"method": to_jsonable(mcfg), "train": to_jsonable(self.cfg.train),
                                     "epochs": self.cfg.train.epochs, "splits": [s.name for s in split_list]},
-                            files={"metrics.jsonl": "\n".join(json.dumps(c) for c in curve) + "\n"})
+                            files={"metrics.jsonl": "\n".join(json.dumps(c) for c in curve) + "\n"}, overwrite=True)
+            shutil.rmtree(unit / "resume", ignore_errors=True)
         result = {"per_robot": {}, "curve": [c["loss"] for c in curve], "latents": {}}
         for s, split in enumerate(split_list):
             p = jax.tree_util.tree_map(lambda a: a[s], params)
             for r in split.test:
                 sup = self.support(r)
                 k = jax.random.fold_in(jax.random.fold_in(self.key, 30), robot_id(self.ds.robots[r]))
-                n = 1 if method == "maml" else self.cfg.samples
+                n = 1 if REGISTRY[method].single_solution else self.cfg.samples
                 states, losses = adapt_samples(p, sup, k, mcfg, n)
                 traj = predict_many(p, states, self.goal_alpha, mcfg)
                 result["per_robot"][self.labels[r]] = {
                     "per_policy_cm": self._errors_cm(r, traj),
                     "best_support_cm": self._errors_cm(r, traj[int(np.argmin(np.asarray(losses)))][None])[0],
                 }
-            if method in ("ours", "versa", "avi"):
+            if REGISTRY[method].task_latent:
                 result["latents"][split.name] = self._latents(p, split)
-        atomic_write_text(unit / "eval.json", json.dumps(result) + "\n")
+        atomic_write_text(unit / "eval.json", json.dumps(result) + "\n", overwrite=True)
         return result
+
+    def unit_export(self, method: str, result: dict) -> Path:
+        """``models/b-METHOD/``: the scenario (b) model of ``method`` (trained on every platform) as a
+        self-contained model directory that ``armfleet adapt --model`` reads."""
+        path = self.out / "models" / f"b-{method}"
+        if (path / "config.json").exists():
+            return path
+        mcfg = MethodConfig(method=method)
+        ck = self.out / "units" / "b" / method / "model"
+        template = jax.vmap(lambda k: init(k, mcfg))(jax.random.split(jax.random.PRNGKey(0), 1))
+        params = jax.tree_util.tree_map(lambda a: a[0], load_checkpoint(ck, template, kind="meta-runs"))
+        split = splits(self.ds.robots, "b", self.cfg.n_test)[0]
+        latents = result["latents"]["b"]["train"] if result.get("latents") else None
+        t = self.cfg.data.targets
+        per_robot = {label: float(np.mean(v["per_policy_cm"])) for label, v in result["per_robot"].items()}
+        about = {"about": {"made_by": "armfleet reproduce, scenario (b)", "commit": self.commit,
+                           "train": to_jsonable(self.cfg.train), "seed": self.cfg.seed,
+                           "train_robots": [self.ds.robots[r].name for r in split.train],
+                           "novel_robot_error_cm": {"mean": float(np.mean(list(per_robot.values()))),
+                                                    "per_robot": per_robot}}}
+        return save_model(path, params, mcfg, vae_dir=self.out / "vae", policy_dir=self.out / "policy",
+                          targets={"center": list(t.center), "half_extents": list(t.half_extents)},
+                          train_latents=latents, about=about, overwrite=True)
 
     def _latents(self, params, split):
         """Means of z for every training robot and every test robot of the split (Fig. 7)."""
@@ -261,11 +296,18 @@ def summarize_scenario(unit_results: dict, baselines: dict, test_labels: list[st
     return {"methods": methods}
 
 
-def reproduce(out: Path, cfg: ReproduceConfig, *, preset: str, progress=None, log=None) -> dict:
-    """Run (or resume) every unit and write results.json, report.md and the figures."""
+def reproduce(out: Path, cfg: ReproduceConfig, *, preset: str, progress=None, log=None,
+              overwrite: bool = False, command: str | None = None) -> dict:
+    """Run (or resume) every unit and write results.json, report.md and the figures. ``out`` is new, a run
+    directory to resume (of the same config; another config only with ``overwrite``), or refused (armfleet.io)."""
+    with output_lock(out):
+        return _reproduce(Run(out, cfg, progress=progress, log=log, overwrite=overwrite), cfg, preset, command)
+
+
+def _reproduce(run: Run, cfg: ReproduceConfig, preset: str, command: str | None) -> dict:
     from armfleet.eval.report import write_report
 
-    run = Run(out, cfg, progress=progress, log=log)
+    out = run.out
     total = 3 + len(cfg.scenarios) * len(cfg.methods)
     done = 0
 
@@ -285,15 +327,18 @@ def reproduce(out: Path, cfg: ReproduceConfig, *, preset: str, progress=None, lo
         raw[scenario] = {}
         for method in cfg.methods:
             raw[scenario][method] = run.unit_method(scenario, method)
+            if scenario == "b":
+                run.unit_export(method, raw[scenario][method])
             tick(f"{scenario}/{method}")
         test_labels = [run.labels[r] for s in splits(run.ds.robots, scenario, cfg.n_test) for r in s.test]
         scenarios[scenario] = summarize_scenario(raw[scenario], baselines, test_labels)
-    results = {"preset": preset, "commit": run.commit, "config": to_jsonable(cfg), "scenarios": scenarios,
+    results = {"preset": preset, "commit": run.commit, "command": command, "config": to_jsonable(cfg),
+               "scenarios": scenarios,
                "policy_reference_error_cm": float(100 * reaching_errors(
-                   run.ref.robot, predict_many({}, jnp.asarray(run.vae["decoder"])[None], run.goal_alpha,
-                                               MethodConfig("avi")), run.goals).mean()),
+                   run.ref.robot, decode_many(jnp.asarray(run.vae["decoder"])[None], run.goal_alpha),
+                   run.goals).mean()),
                "match_distance_m": {"mean": float(run.match[run.ds.valid].mean()),
                                     "max": float(run.match[run.ds.valid].max())}}
-    atomic_write_text(Path(out) / "results.json", json.dumps(results, indent=1) + "\n")
+    atomic_write_text(Path(out) / "results.json", json.dumps(results, indent=1) + "\n", overwrite=True)
     write_report(Path(out), results, raw)
     return results

@@ -9,7 +9,9 @@ applies one Adam update. Shapes never change, so the step compiles once. An epoc
 from __future__ import annotations
 
 import dataclasses
+import json
 from functools import partial
+from pathlib import Path
 from typing import NamedTuple
 
 import jax
@@ -17,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from armfleet.checkpoint import load_checkpoint, read_config, save_checkpoint
 from armfleet.errors import ConfigError
 from armfleet.meta.methods import SHOTS, MethodConfig, Support, init, task_loss
 
@@ -32,8 +35,14 @@ class TrainConfig:
     beta: float = 5e-3
 
     def __post_init__(self):
-        if self.epochs < 1 or self.meta_batch < 1 or self.query < 1 or self.learning_rate <= 0:
-            raise ConfigError(f"invalid meta-training config {self}")
+        for name in ("epochs", "meta_batch", "query"):
+            if isinstance(getattr(self, name), bool) or not isinstance(getattr(self, name), int) or getattr(
+                    self, name) < 1:
+                raise ConfigError(f"meta-training {name} must be a whole number >= 1, got {getattr(self, name)}")
+        if not 0 < self.learning_rate < 1:
+            raise ConfigError(f"--learning-rate {self.learning_rate} must be a number in (0, 1), e.g. 1e-3")
+        if not 0 <= self.beta < float("inf"):
+            raise ConfigError(f"beta {self.beta} must be a finite number >= 0")
 
 
 class TaskData(NamedTuple):
@@ -114,30 +123,75 @@ def make_step(method: MethodConfig, cfg: TrainConfig, data: TaskData, train_ids,
     return (params, opt_state), step
 
 
+class Resume:
+    """Where an interrupted training resumes from: ``directory`` holds the training state (params and Adam state
+    of every run, a checkpoint of kind ``meta-train-state``) and the metrics so far, saved every ``every`` epochs.
+
+    The step keys depend only on the step index, so a resumed training is bit-identical to an uninterrupted one.
+    ``fingerprint`` (JSON-able) identifies the training; a state of another training is refused.
+    """
+
+    KIND = "meta-train-state"
+
+    def __init__(self, directory, *, fingerprint, every: int = 25):
+        self.directory, self.fingerprint, self.every = Path(directory), fingerprint, every
+        self.resumed_from = 0
+
+    def load(self, template):
+        """(state, epochs done, metrics) of a saved state shaped like ``template``, or None."""
+        if not (self.directory / "config.json").exists():
+            return None
+        cfg = read_config(self.directory, kind=self.KIND)
+        if cfg.get("fingerprint") != self.fingerprint:
+            raise ConfigError(f"{str(self.directory)!r} holds the state of another training: rerun with the same "
+                              "options, or --overwrite to start afresh")
+        state = load_checkpoint(self.directory, template, kind=self.KIND)
+        metrics = [json.loads(line) for line in (self.directory / "metrics.jsonl").read_text().splitlines() if line]
+        self.resumed_from = int(cfg["epochs_done"])
+        return jax.tree_util.tree_map(jnp.asarray, state), self.resumed_from, metrics
+
+    def save(self, state, epochs_done: int, metrics: list) -> None:
+        save_checkpoint(self.directory, state, kind=self.KIND, overwrite=True,
+                        config={"fingerprint": self.fingerprint, "epochs_done": epochs_done},
+                        files={"metrics.jsonl": "".join(json.dumps(m) + "\n" for m in metrics)})
+
+
 def meta_train_runs(method: MethodConfig, cfg: TrainConfig, data: TaskData, train_ids, *, keys: jax.Array,
-                    log=None) -> dict:
+                    log=None, resume: Resume | None = None) -> dict:
     """Independent trainings, one per row of ``train_ids`` (S, n_train) and key (S,), vmapped in one program.
 
-    Returns params with a leading run axis S. ``log(metrics)`` once per epoch with the per-run losses.
+    Returns params with a leading run axis S. ``log(metrics)`` once per epoch with the per-run losses (on a
+    resumed training, first once for every epoch done before). With ``resume``, the state is saved every
+    ``resume.every`` epochs and an earlier saved state is continued.
     """
     train_ids = np.asarray(train_ids)
     state, step = make_step(method, cfg, data, train_ids, keys=keys)
     steps_per_epoch = max(1, train_ids.shape[1] // cfg.meta_batch)
-    i = 0
-    for epoch in range(cfg.epochs):
+    start, metrics = 0, []
+    if resume is not None and (saved := resume.load(state)) is not None:
+        state, start, metrics = saved
+        for m in metrics:
+            if log is not None:
+                log(m)
+    i = start * steps_per_epoch
+    for epoch in range(start, cfg.epochs):
         total = 0.0
         for _ in range(steps_per_epoch):
             state, loss = step(state, i)
             total = total + loss
             i += 1
+        metrics.append({"epoch": epoch, "loss": (np.asarray(total) / steps_per_epoch).tolist()})
         if log is not None:
-            log({"epoch": epoch, "loss": (np.asarray(total) / steps_per_epoch).tolist()})
+            log(metrics[-1])
+        if resume is not None and (epoch + 1) % resume.every == 0 and epoch + 1 < cfg.epochs:
+            resume.save(state, epoch + 1, metrics)
     return state[0]
 
 
 def meta_train(method: MethodConfig, cfg: TrainConfig, data: TaskData, train_ids, *, key: jax.Array,
-               log=None) -> dict:
+               log=None, resume: Resume | None = None) -> dict:
     """Train ``method`` on the robots ``train_ids``; ``log(metrics)`` once per epoch. Returns the params."""
     single = (lambda m: log({**m, "loss": m["loss"][0]})) if log is not None else None
-    params = meta_train_runs(method, cfg, data, np.asarray(train_ids)[None], keys=key[None], log=single)
+    params = meta_train_runs(method, cfg, data, np.asarray(train_ids)[None], keys=key[None], log=single,
+                             resume=resume)
     return jax.tree_util.tree_map(lambda a: a[0], params)

@@ -30,8 +30,10 @@ class VAEConfig:
     encoder: tuple[int, ...] = (64, 32)
 
     def __post_init__(self):
-        if self.steps < 1 or self.learning_rate <= 0 or self.beta < 0:
-            raise ConfigError(f"invalid VAE config {self}")
+        if isinstance(self.steps, bool) or not isinstance(self.steps, int) or self.steps < 1:
+            raise ConfigError(f"VAE --steps {self.steps} must be a whole number >= 1")
+        if not 0 < self.learning_rate < 1 or not 0 <= self.beta < float("inf"):
+            raise ConfigError(f"invalid VAE config {self}: learning_rate in (0, 1), beta >= 0")
 
 
 def init_vae(key: jax.Array, cfg: VAEConfig = VAEConfig()) -> dict:

@@ -1,7 +1,8 @@
 """A trained meta-model adapted to one robot from a few demonstrations, and acting with it.
 
-A *meta-model directory* is either an ``armfleet reproduce`` run (its scenario (b) model of ``ours``, trained on
-every platform) or an ``armfleet meta-train`` output (which records its VAE and sub-policy directories).
+A *meta-model directory* (:func:`save_model`) holds the meta-parameters with copies of the VAE and sub-policy
+they need: ``armfleet meta-train`` writes one, ``armfleet reproduce`` one per method of scenario (b) under
+``models/b-METHOD/``, and armfleet ships some (``armfleet models``). It works wherever it is copied.
 An *adapted policy directory* (``armfleet adapt``) holds ``policy.safetensors`` (the meta-parameters, the kept
 adapted states and the sub-policy), ``config.json``, ``robot.json`` and ``summary.json``.
 """
@@ -17,20 +18,23 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from armfleet.checkpoint import load_checkpoint, read_config, save_checkpoint
+from armfleet.checkpoint import load_checkpoint, output_kind, read_config, save_checkpoint
 from armfleet.data.targets import TargetConfig, sample_targets
 from armfleet.errors import FileFormatError
-from armfleet.eval.metrics import predict_many
-from armfleet.io import read_json
 from armfleet.meta.latents import consistent_latents
-from armfleet.meta.methods import MethodConfig, Support, adapt_samples, encode_task, init
+from armfleet.meta.methods import REGISTRY, MethodConfig, Support, adapt_samples, encode_task, init, predict_many
 from armfleet.models.normalize import denormalize, normalize
 from armfleet.policy.reference import Reference, load_policy, load_vae
 from armfleet.policy.subpolicy import features, init_policy, policy_mean
 from armfleet.robots.robot import Robot
+from armfleet.validate import config_from_dict
 
 SAMPLES = 20
+#: the output kind of an adapted policy directory (armfleet.io)
+ADAPTED_KIND = output_kind("adapted")
 MATCH_WARNING_M = 0.02
+#: a mean miss of the demonstrations' own end positions above this (m) is warned about
+FIT_WARNING_M = 0.02
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -44,39 +48,83 @@ class MetaModel:
     train_latents: np.ndarray | None
 
 
-def _method_config(d: dict) -> MethodConfig:
-    return MethodConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+def _method_config(cfg: dict, source: str) -> MethodConfig:
+    return config_from_dict(MethodConfig, cfg.get("method"), source=f"the method of {source}")
+
+
+def _box(value, source: str) -> tuple[np.ndarray, np.ndarray]:
+    """A stored workspace box [[cx, cy, cz], [hx, hy, hz]] (m)."""
+    try:
+        box = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        box = None
+    if box is None or box.shape != (2, 3) or not np.all(np.isfinite(box)) or np.any(box[1] < 0):
+        raise FileFormatError(f"{source}: the workspace box {value!r} is not [[3 numbers], [3 numbers >= 0]]: "
+                              "regenerate it")
+    return box[0], box[1]
+
+
+def save_model(directory, params, method: MethodConfig, *, vae_dir, policy_dir, targets: dict, train_latents,
+               about: dict, overwrite: bool = False, files: dict | None = None) -> Path:
+    """Write a self-contained meta-model directory: the meta-parameters (a ``meta`` checkpoint) with copies of
+    its VAE (``vae/``) and sub-policy (``policy/``), so the directory works wherever it is copied. ``targets``:
+    the workspace box (``center``, ``half_extents``); ``train_latents``: the task latents of the training robots
+    (None for MAML); ``about``: ``{"about": {...}}``, what made it (command, commit, training), kept in its
+    config."""
+    config = {"method": dataclasses.asdict(method), "vae_dir": "vae", "policy_dir": "policy", "targets": targets,
+              "train_latents": train_latents, **about}
+    return save_checkpoint(directory, params, kind="meta", config=config, overwrite=overwrite, files=files,
+                           copies={"vae": vae_dir, "policy": policy_dir})
+
+
+def resolve_model(name: str | Path) -> Path:
+    """A model directory: ``name`` itself; an ``armfleet reproduce`` run (its scenario (b) model of ours); or the
+    name of a model that ships with armfleet (``armfleet models``)."""
+    from armfleet.pretrained import pretrained_path
+
+    path = Path(name)
+    if (path / "models" / "b-ours" / "config.json").exists():  # an `armfleet reproduce` run
+        return path / "models" / "b-ours"
+    if (path / "units").is_dir():
+        raise FileFormatError(f"{str(path)!r} has no scenario (b) model of ours yet: let the run finish")
+    if not path.exists() and (shipped := pretrained_path(str(name))) is not None:
+        return shipped
+    return path
 
 
 def load_model(directory: str | Path) -> MetaModel:
-    directory = Path(directory)
-    if (directory / "units").is_dir():  # an `armfleet reproduce` run
-        ck = directory / "units" / "b" / "ours" / "model"
-        if not (ck / "config.json").exists():
-            raise FileFormatError(f"{str(directory)!r} has no scenario (b) model of ours yet: let the run finish")
-        cfg = read_config(ck, kind="meta-runs")
-        method = _method_config(cfg["method"])
-        template = jax.vmap(lambda k: init(k, method))(jax.random.split(jax.random.PRNGKey(0), len(cfg["splits"])))
-        params = jax.tree_util.tree_map(lambda a: jnp.asarray(a[0]), load_checkpoint(ck, template, kind="meta-runs"))
-        vae_dir, pol_dir = directory / "vae", directory / "policy"
-        latents = read_json(directory / "units" / "b" / "ours" / "eval.json", what="unit result")["latents"]
-        train_z = np.asarray(next(iter(latents.values()))["train"]) if latents else None
-        run_cfg = read_json(directory / "config.json", what="run config")["data"]["targets"]
-    else:
-        cfg = read_config(directory, kind="meta")
-        method = _method_config(cfg["method"])
-        params = jax.tree_util.tree_map(jnp.asarray, load_checkpoint(directory, init(jax.random.PRNGKey(0), method),
-                                                                     kind="meta"))
-        if not cfg.get("policy_dir"):
-            raise FileFormatError(f"meta-model {str(directory)!r} records no sub-policy: rerun `armfleet meta-train` "
-                                  "with --policy DIR")
-        vae_dir, pol_dir = Path(cfg["vae_dir"]), Path(cfg["policy_dir"])
-        train_z = np.asarray(cfg["train_latents"]) if cfg.get("train_latents") else None
-        run_cfg = cfg["targets"]
+    """A meta-model (:func:`save_model`'s layout) from a directory, a reproduce run or a shipped model's name."""
+    directory = resolve_model(directory)
+    cfg = read_config(directory, kind="meta")
+    method = _method_config(cfg, repr(str(directory)))
+    params = jax.tree_util.tree_map(jnp.asarray, load_checkpoint(directory, init(jax.random.PRNGKey(0), method),
+                                                                 kind="meta"))
+    if not isinstance(cfg.get("policy_dir"), str) or not cfg["policy_dir"]:
+        raise FileFormatError(f"meta-model {str(directory)!r} records no sub-policy: rerun `armfleet meta-train` "
+                              "with --policy DIR")
+    if not isinstance(cfg.get("vae_dir"), str):
+        raise FileFormatError(f"meta-model {str(directory)!r} records no VAE directory: rerun `armfleet meta-train`")
+    # relative paths (the self-contained layout) are relative to the model directory
+    vae_dir, pol_dir = directory / cfg["vae_dir"], directory / cfg["policy_dir"]
+    train_z = cfg.get("train_latents") or None
+    targets = cfg.get("targets", {})
+    source = f"meta-model {str(directory)!r}"
+    if train_z is not None:
+        train_z = np.asarray(train_z, dtype=np.float64) if _is_matrix(train_z) else None
+    if not isinstance(targets, dict):
+        raise FileFormatError(f"{source} has no workspace box: regenerate it")
+    box = _box([targets.get("center"), targets.get("half_extents")], source)
     vae, ref = load_vae(vae_dir)
     policy, _ = load_policy(pol_dir)
-    box = (np.asarray(run_cfg["center"], float), np.asarray(run_cfg["half_extents"], float))
     return MetaModel(method, params, vae, ref, policy, box, train_z)
+
+
+def _is_matrix(value) -> bool:
+    try:
+        a = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        return False
+    return a.ndim == 2 and a.shape[0] > 1 and bool(np.all(np.isfinite(a)))
 
 
 def _five(alpha, tau) -> Support:
@@ -86,7 +134,9 @@ def _five(alpha, tau) -> Support:
 
 
 def adapt_robot(model: MetaModel, robot: Robot, joints, ends, *, key: jax.Array, keep: str = "best"):
-    """Adapt to ``robot`` from demonstrations joints (K, 14, 7) / ends (K, 3). Returns (states, summary)."""
+    """Adapt to ``robot`` from demonstrations joints (K, 14, 7) / ends (K, 3) (measured end positions, the
+    truth). Returns (states, summary, robot): the robot that predicts as the demonstrations show, the description
+    with its tool point calibrated where the measured ends disagree with its FK (armfleet.robots.calibrate)."""
     alpha, match = consistent_latents(ends, model.ref.end_positions, model.ref.tau, model.vae)
     if match.max() > MATCH_WARNING_M:
         warnings.warn(f"demonstration {int(np.argmax(match))} ends {match.max() * 100:.1f} cm from every reference "
@@ -96,13 +146,14 @@ def adapt_robot(model: MetaModel, robot: Robot, joints, ends, *, key: jax.Array,
                       + ("the first 5 are used" if len(alpha) > 5 else "they are repeated to 5"), stacklevel=2)
     tau = normalize(robot, joints)
     support = _five(alpha, tau)
-    n = 1 if model.method.method == "maml" else SAMPLES
+    robot, description = _calibrated(robot, joints[:, -1], ends)
+    n = 1 if REGISTRY[model.method.method].single_solution else SAMPLES
     states, losses = adapt_samples(model.params, support, key, model.method, n)
     losses = np.asarray(losses)
     best = int(np.argmin(losses))
     # per-demonstration fit of the kept solution
     fit = predict_many(model.params, jax.tree_util.tree_map(lambda s: s[best:best + 1], states), alpha, model.method)[0]
-    fit_q = np.clip(denormalize(robot, fit), robot.lower, robot.upper)
+    fit_q = np.clip(denormalize(robot, fit), robot.lower, robot.upper)  # the fit, on the robot that predicts
     summary = {
         "method": model.method.method,
         "demonstrations": int(len(alpha)),
@@ -117,10 +168,18 @@ def adapt_robot(model: MetaModel, robot: Robot, joints, ends, *, key: jax.Array,
     probes = sample_targets(TargetConfig(count=20, center=tuple(model.box[0]), half_extents=tuple(model.box[1])),
                             key=jax.random.fold_in(key, 1))
     probe_q = _commands(model.params, model.method, model.policy, model.box, states, robot, probes)[..., -1, :]
-    spread = robot.fk(probe_q).std(axis=0)  # (20, 3) over samples
+    spread = robot.fk(np.clip(probe_q, robot.lower, robot.upper)).std(axis=0)  # (20, 3) over samples
     summary["end_spread_m"] = float(np.linalg.norm(spread, axis=-1).mean())
-    warning = None
-    if model.train_latents is not None and model.method.method in ("ours", "avi", "versa"):
+    warnings_ = []
+    fit_cm = 100 * float(np.mean([d["end_error_m"] for d in summary["per_demo"]]))
+    summary["demo_end_error_m"] = fit_cm / 100
+    if fit_cm / 100 > FIT_WARNING_M:
+        warnings_.append(
+            f"the adapted policy misses its own demonstrations' end positions by {fit_cm:.1f} cm on average: expect "
+            "reaching errors of that size or more (the demonstrations may lie outside the model's workspace, or the "
+            "robot is unlike the model's training robots); the sample spread "
+            f"({100 * summary['end_spread_m']:.2f} cm) is the model's own uncertainty and does not measure this")
+    if model.train_latents is not None and REGISTRY[model.method.method].task_latent:
         z = np.asarray(encode_task(model.params, support)[0])
         train = model.train_latents
         d = np.linalg.norm(train[:, None] - train[None], axis=-1)
@@ -130,12 +189,42 @@ def adapt_robot(model: MetaModel, robot: Robot, joints, ends, *, key: jax.Array,
         summary["latent"] = {"z": z.tolist(), "nearest_training_distance": nearest,
                              "typical_training_spacing": typical}
         if nearest > 5 * typical:
-            warning = (f"this robot looks out of the training distribution: its task latent is {nearest:.3g} from "
-                       f"the nearest training robot (training robots are {typical:.3g} apart): expect larger errors")
-    summary["warning"] = warning
+            warnings_.append(f"this robot looks out of the training distribution: its task latent is {nearest:.3g} "
+                             f"from the nearest training robot (training robots are {typical:.3g} apart): expect "
+                             "larger errors")
+    if description is not None:
+        summary["description"] = description
+        warnings_.insert(0, description["message"])
+    summary["warnings"] = warnings_
     if keep == "best":
         states = jax.tree_util.tree_map(lambda s: s[best:best + 1], states)
-    return states, summary
+    return states, summary, robot
+
+
+#: measured end positions within this (m) of the description's FK: the description is taken as right
+DESCRIPTION_TOLERANCE = 3e-3  # the demonstrations' own measurement noise
+
+
+def _calibrated(robot: Robot, q_end, ends) -> tuple[Robot, dict | None]:
+    """The robot to predict with, and (where the demonstrations disagree with the description) what was found."""
+    from armfleet.robots.calibrate import calibrate_tool
+
+    cal = calibrate_tool(robot, q_end, ends)
+    if cal.before.max() <= DESCRIPTION_TOLERANCE:
+        return robot, None
+    used = cal.after.mean() < 0.5 * cal.before.mean()  # the offset explains most of the discrepancy
+    info = {"discrepancy_m": cal.before.tolist(), "tool_offset_m": cal.offset.tolist(),
+            "residual_m": cal.after.tolist(), "predict_with": "calibrated tool point" if used else "description"}
+    info["message"] = (
+        f"the demonstrations' measured end positions differ from the robot description's FK by "
+        f"{1000 * cal.before.mean():.1f} mm on average (at most {1000 * cal.before.max():.1f} mm): the policy is "
+        "adapted to the measurements. " + (
+            f"A tool point moved by {np.round(cal.offset, 4).tolist()} m (tool frame) explains them to "
+            f"{1000 * cal.after.mean():.1f} mm on average (at most {1000 * cal.after.max():.1f} mm; the rest: a link "
+            "of another length?); act predicts with it." if used else
+            f"No tool offset explains them (the best leaves {1000 * cal.after.mean():.1f} mm on average): act's "
+            "predicted errors use the description and can be off by about that much."))
+    return (cal.robot if used else robot), info
 
 
 def _commands(params, method: MethodConfig, policy: dict, box, states, robot, goals) -> np.ndarray:
@@ -145,13 +234,15 @@ def _commands(params, method: MethodConfig, policy: dict, box, states, robot, go
     return denormalize(robot, predict_many(params, states, alpha, method))
 
 
-def save_adapted(directory, model: MetaModel, robot: Robot, states, summary: dict) -> None:
+def save_adapted(directory, model: MetaModel, robot: Robot, states, summary: dict, *,
+                 overwrite: bool = False) -> None:
     n = int(jax.tree_util.tree_leaves(states)[0].shape[0])
     config = {"method": dataclasses.asdict(model.method), "n_states": n,
               "box": [model.box[0].tolist(), model.box[1].tolist()]}
     save_checkpoint(directory, {"meta": model.params, "states": states, "policy": model.policy}, kind="adapted",
                     config=config, files={"robot.json": json.dumps(robot.to_dict(), indent=1) + "\n",
-                                          "summary.json": json.dumps(summary, indent=1) + "\n"})
+                                          "summary.json": json.dumps(summary, indent=1) + "\n"},
+                    overwrite=overwrite)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -172,12 +263,16 @@ class AdaptedPolicy:
 def load_adapted(directory) -> AdaptedPolicy:
     directory = Path(directory)
     cfg = read_config(directory, kind="adapted")
-    method = _method_config(cfg["method"])
+    method = _method_config(cfg, repr(str(directory)))
+    n_states = cfg.get("n_states")
+    if not isinstance(n_states, int) or isinstance(n_states, bool) or not 1 <= n_states <= 1000:
+        raise FileFormatError(f"adapted policy {str(directory)!r}: n_states = {n_states!r} is not a count of kept "
+                              "solutions: adapt again")
+    box = _box(cfg.get("box"), f"adapted policy {str(directory)!r}")
     meta = init(jax.random.PRNGKey(0), method)
     one = jax.eval_shape(lambda: adapt_samples(meta, _five(np.zeros((5, 6)), np.zeros((5, 98))),
-                                               jax.random.PRNGKey(0), method, cfg["n_states"])[0])
+                                               jax.random.PRNGKey(0), method, n_states)[0])
     template = {"meta": meta, "states": jnp.zeros(one.shape), "policy": init_policy(jax.random.PRNGKey(0))}
     p = jax.tree_util.tree_map(jnp.asarray, load_checkpoint(directory, template, kind="adapted"))
     robot = Robot.load(directory / "robot.json")
-    return AdaptedPolicy(robot, method, p["meta"], p["states"], p["policy"],
-                         (np.asarray(cfg["box"][0]), np.asarray(cfg["box"][1])))
+    return AdaptedPolicy(robot, method, p["meta"], p["states"], p["policy"], box)

@@ -10,12 +10,14 @@ import numpy as np
 
 from armfleet.checkpoint import load_checkpoint, read_config, save_checkpoint
 from armfleet.data.generate import GenerateConfig, plan_robots
+from armfleet.errors import ConfigError, FileFormatError
 from armfleet.data.targets import TargetConfig, sample_targets
 from armfleet.models.normalize import normalize
 from armfleet.models.vae import VAEConfig, init_vae
 from armfleet.policy.subpolicy import init_policy
 from armfleet.robots.platforms import load
 from armfleet.robots.robot import Robot
+from armfleet.validate import config_from_dict
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,6 +46,8 @@ def reference_data(targets, *, platform: str = "yumi", seed: int = 0, box=None,
     own targets come first, so fleet trajectories match exactly.
     """
     targets = np.asarray(targets, dtype=np.float64)
+    if isinstance(extra, bool) or not isinstance(extra, int) or extra < 0:
+        raise ConfigError(f"--reference-targets {extra} must be a whole number >= 0 (extra reference goals)")
     if extra > 0:
         if box is None:
             cfg = TargetConfig()
@@ -59,24 +63,29 @@ def reference_data(targets, *, platform: str = "yumi", seed: int = 0, box=None,
                      np.asarray(targets)[valid])
 
 
-def save_vae(directory, vae: dict, ref: Reference, cfg: VAEConfig, *, files=None):
+def save_vae(directory, vae: dict, ref: Reference, cfg: VAEConfig, *, files=None, overwrite: bool = False):
     params = {"vae": vae, "reference": {"tau": jnp.asarray(ref.tau), "end_positions": jnp.asarray(ref.end_positions),
                                         "targets": jnp.asarray(ref.targets)}}
     config = {"vae": {"steps": cfg.steps, "learning_rate": cfg.learning_rate, "beta": cfg.beta,
                       "encoder": list(cfg.encoder)},
               "reference_robot": ref.robot.to_dict(), "n_reference": int(len(ref.tau))}
-    return save_checkpoint(directory, params, kind="vae", config=config, files=files)
+    return save_checkpoint(directory, params, kind="vae", config=config, files=files, overwrite=overwrite)
 
 
 def load_vae(directory) -> tuple[dict, Reference]:
     config = read_config(directory, kind="vae")
-    vcfg = VAEConfig(**{**config["vae"], "encoder": tuple(config["vae"]["encoder"])})
-    m = config["n_reference"]
+    source = f"VAE {str(directory)!r}"
+    vcfg = config_from_dict(VAEConfig, config.get("vae"), source=source)
+    m = config.get("n_reference")
+    if isinstance(m, bool) or not isinstance(m, int) or m < 1:
+        raise FileFormatError(f"{source}: n_reference = {m!r} is not a count of trajectories: retrain it")
+    if not isinstance(config.get("reference_robot"), dict):
+        raise FileFormatError(f"{source} records no reference robot: retrain it")
     template = {"vae": init_vae(jax.random.PRNGKey(0), vcfg),
                 "reference": {"tau": np.zeros((m, 98), np.float64), "end_positions": np.zeros((m, 3)),
                               "targets": np.zeros((m, 3))}}
     params = load_checkpoint(directory, template, kind="vae")
-    ref = Reference(Robot.from_dict(config["reference_robot"]),
+    ref = Reference(Robot.from_dict(config["reference_robot"], source=f"the reference robot of {source}"),
                     *(np.asarray(params["reference"][k], np.float64) for k in ("tau", "end_positions", "targets")))
     vae = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), params["vae"])
     return vae, ref
@@ -97,8 +106,8 @@ def train_reference_policy(vae: dict, ref: Reference, box, *, key: jax.Array, cf
     return policy
 
 
-def save_policy(directory, policy: dict, *, config: dict, files=None):
-    return save_checkpoint(directory, policy, kind="policy", config=config, files=files)
+def save_policy(directory, policy: dict, *, config: dict, files=None, overwrite: bool = False):
+    return save_checkpoint(directory, policy, kind="policy", config=config, files=files, overwrite=overwrite)
 
 
 def load_policy(directory) -> tuple[dict, dict]:

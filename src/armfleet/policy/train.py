@@ -48,6 +48,12 @@ class PolicyConfig:
     def __post_init__(self):
         if self.algo not in ("em", "supervised"):
             raise ConfigError(f"unknown policy algorithm {self.algo!r}: choose em or supervised")
+        for name in ("iterations", "goals_per_iteration", "samples_per_goal", "m_steps", "supervised_steps"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(f"policy {name} must be a whole number >= 1, got {value}")
+        if not 0 < self.learning_rate < 1:
+            raise ConfigError(f"policy learning_rate {self.learning_rate} must be in (0, 1)")
         if not 0 < self.kl_bound < np.log(self.samples_per_goal):
             raise ConfigError(f"kl_bound must be in (0, log samples_per_goal), got {self.kl_bound}")
 

@@ -16,6 +16,6 @@ from armfleet.robots.robot import Robot
 
 __all__ = [
     "PLACEMENT", "PLATFORM_LETTER", "PLATFORMS", "WORKSPACE_CENTER", "IKConfig", "KinParams", "Robot",
-    "chain_frames", "check_platform", "inverse_kinematics", "robot_id", "fk_jit", "jacobian_from_frames", "load", "make_fleet", "scaled",
-    "solve_ik", "stack_params", "tool_points",
+    "chain_frames", "check_platform", "inverse_kinematics", "robot_id", "fk_jit", "jacobian_from_frames", "load",
+    "make_fleet", "scaled", "solve_ik", "stack_params", "tool_points",
 ]

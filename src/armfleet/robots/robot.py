@@ -18,7 +18,10 @@ FORMAT_VERSION = 1
 
 
 def _arr(value, shape, name) -> np.ndarray:
-    out = np.array(value, dtype=np.float64)
+    try:
+        out = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"robot field {name} is not numeric ({exc}): expected shape {shape}") from exc
     if out.shape != shape:
         raise ConfigError(f"robot field {name} has shape {out.shape}, expected {shape}")
     if not np.all(np.isfinite(out)):
@@ -64,17 +67,28 @@ class Robot:
                             ("velocity", (n,)), ("home", (n,)), ("base_xyz", (3,)), ("base_rpy", (3,)),
                             ("link_scale", (n + 1,))):
             object.__setattr__(self, name, _arr(getattr(self, name), shape, name))
+        for name in ("name", "platform", "base_link", "tip_link"):
+            if not isinstance(getattr(self, name), str):
+                raise ConfigError(f"robot field {name} = {getattr(self, name)!r} is not a string")
+        if isinstance(self.joint_names, str) or not isinstance(self.joint_names, list | tuple) or not all(
+                isinstance(j, str) for j in self.joint_names):
+            raise ConfigError(f"robot field joint_names = {self.joint_names!r} is not a list of {n} names")
         object.__setattr__(self, "joint_names", tuple(self.joint_names))
-        object.__setattr__(self, "axes", self.axes / np.linalg.norm(self.axes, axis=1, keepdims=True))
         if len(self.joint_names) != n:
             raise ConfigError(f"robot {self.name!r} has {len(self.joint_names)} joint names, expected {n}")
+        norms = np.linalg.norm(self.axes, axis=1)
+        if np.any(norms < 1e-9):
+            raise ConfigError(f"robot {self.name!r}: joint {int(np.argmin(norms)) + 1} has a zero axis: give a unit "
+                              "rotation axis for every joint")
+        object.__setattr__(self, "axes", self.axes / norms[:, None])
         if np.any(self.lower >= self.upper):
             raise ConfigError(f"robot {self.name!r}: every lower limit must be below its upper limit")
         if np.any(self.velocity <= 0):
             raise ConfigError(f"robot {self.name!r}: velocity limits must be positive, got {self.velocity}")
         if np.any(self.home < self.lower) or np.any(self.home > self.upper):
             raise ConfigError(f"robot {self.name!r}: home {self.home.tolist()} is outside the joint limits")
-        if not self.link_radius > 0:
+        if isinstance(self.link_radius, bool) or not isinstance(self.link_radius, int | float) or not (
+                0 < self.link_radius < float("inf")):
             raise ConfigError(f"robot {self.name!r}: link_radius must be positive, got {self.link_radius}")
 
     # ---------------------------------------------------------------- kinematics
@@ -117,22 +131,25 @@ class Robot:
         missing = sorted(n for n in names if n not in data and n != "link_scale")
         if missing:
             raise FileFormatError(f"{source} lacks the fields {missing}: it is not an armfleet robot file")
-        return cls(**{k: v for k, v in data.items() if k in names})
+        try:
+            return cls(**{k: v for k, v in data.items() if k in names})
+        except ConfigError as exc:
+            raise FileFormatError(f"{source}: {exc}") from exc
 
-    def save(self, path: str | Path) -> None:
-        """Write the robot as JSON (atomically)."""
-        atomic_write_text(path, json.dumps(self.to_dict(), indent=1) + "\n")
+    def save(self, path: str | Path, *, overwrite: bool = False) -> None:
+        """Write the robot as JSON (atomically; an existing file only with ``overwrite``)."""
+        atomic_write_text(path, json.dumps(self.to_dict(), indent=1) + "\n", overwrite=overwrite)
 
     @classmethod
     def load(cls, path: str | Path) -> Robot:
         """Read a robot written by :meth:`save`."""
         return cls.from_dict(read_json(path, what="robot file"), source=f"robot file {str(path)!r}")
 
-    def to_urdf(self, path: str | Path) -> None:
+    def to_urdf(self, path: str | Path, *, overwrite: bool = False) -> None:
         """Write a kinematic URDF of this robot whose root link is the world frame."""
         from armfleet.robots.urdf import robot_urdf
 
-        atomic_write_text(path, robot_urdf(self))
+        atomic_write_text(path, robot_urdf(self), overwrite=overwrite)
 
     def replace(self, **changes) -> Robot:
         return dataclasses.replace(self, **changes)

@@ -22,77 +22,111 @@ KP = 400.0
 DAMPING = 40.0
 ARMATURE = 1.0
 TIMESTEP = 0.002
+#: trajectories rendered into a video (all are simulated and reported)
+VIDEO_TRAJECTORIES = 4
 
 
-def _quat(rpy) -> str:
-    m = rpy_matrix(np.asarray(rpy, float))
-    w = np.sqrt(max(1e-12, 1.0 + m[0, 0] + m[1, 1] + m[2, 2])) / 2
-    x = (m[2, 1] - m[1, 2]) / (4 * w)
-    y = (m[0, 2] - m[2, 0]) / (4 * w)
-    z = (m[1, 0] - m[0, 1]) / (4 * w)
-    return _v([w, x, y, z])
+def _mujoco():
+    """``mujoco``, imported headless (``MUJOCO_GL=egl`` unless set); a broken OpenGL backend, which fails the
+    import itself, is one clear error naming the libraries."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    try:
+        import mujoco
+    except Exception as exc:  # the GL bindings raise AttributeError/ImportError/OSError when no library loads
+        raise ConfigError(f"MuJoCo could not load its OpenGL backend MUJOCO_GL={os.environ['MUJOCO_GL']} "
+                          f"({type(exc).__name__}: {exc}): install libegl1 and libgl1 (Debian/Ubuntu) for egl, or "
+                          "libosmesa6 for MUJOCO_GL=osmesa") from exc
+    return mujoco
 
 
-def _v(x) -> str:
-    return " ".join(repr(float(a)) for a in x)
+def _quat(rpy) -> np.ndarray:
+    mujoco = _mujoco()
+
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, rpy_matrix(np.asarray(rpy, float)).reshape(-1))
+    return quat
 
 
-def mjcf(robot) -> str:
-    """The MJCF text of ``robot`` (see the module docstring)."""
+def build_model(robot, markers=None):
+    """The :class:`mujoco.MjModel` of ``robot`` built with :class:`mujoco.MjSpec` (see the module docstring);
+    names and values go in as data, never spliced into XML. ``markers`` (M, 3): goal positions drawn as small
+    green spheres (no physics)."""
+    mujoco = _mujoco()
+
+    spec = mujoco.MjSpec()
+    spec.modelname = "armfleet robot"
+    spec.compiler.degree = False
+    spec.option.timestep = TIMESTEP
+    spec.option.gravity = [0.0, 0.0, 0.0]
+    spec.visual.global_.offwidth, spec.visual.global_.offheight = 640, 480
+    tex = spec.add_texture(name="grid", type=mujoco.mjtTexture.mjTEXTURE_2D,
+                           builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER, rgb1=[0.85, 0.85, 0.85],
+                           rgb2=[0.7, 0.7, 0.7], width=64, height=64)
+    mat = spec.add_material(name="grid", texrepeat=[8, 8])
+    mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = tex.name
+    world = spec.worldbody
+    world.add_light(pos=[0.5, -1.0, 2.0], dir=[-0.2, 0.5, -1.0], castshadow=False)  # shadows cost 5x per frame
+    world.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[1.5, 1.5, 0.01], material="grid",
+                   contype=0, conaffinity=0)
+    for m in [] if markers is None else np.asarray(markers, float):
+        world.add_site(pos=m, size=[0.02, 0, 0], rgba=[0.1, 0.8, 0.2, 1])
     r = robot.link_radius
-    body = [f'<body name="base" pos="{_v(robot.base_xyz)}" quat="{_quat(robot.base_rpy)}">']
-    close = ["</body>"]
+    capsule = mujoco.mjtGeom.mjGEOM_CAPSULE
+    body = world.add_body(name="base", pos=robot.base_xyz, quat=_quat(robot.base_rpy))
+    body.add_geom(type=capsule, fromto=[0, 0, 0, *robot.origin_xyz[0]], size=[r, 0, 0], rgba=[0.5, 0.5, 0.5, 1],
+                  contype=0, conaffinity=0)
     nxt = list(robot.origin_xyz[1:]) + [robot.tip_xyz]
-    first = robot.origin_xyz[0]
-    body.append(f'<geom type="capsule" fromto="0 0 0 {_v(first)}" size="{r}" rgba=".5 .5 .5 1"/>')
     for i in range(7):
-        lo, hi = float(robot.lower[i]), float(robot.upper[i])
-        body.append(f'<body name="link{i + 1}" pos="{_v(robot.origin_xyz[i])}" quat="{_quat(robot.origin_rpy[i])}">')
-        body.append('<inertial pos="0 0 0" mass="0.5" diaginertia="0.005 0.005 0.005"/>')
-        body.append(f'<joint name="j{i + 1}" type="hinge" axis="{_v(robot.axes[i])}" range="{lo!r} {hi!r}" '
-                    f'limited="true" damping="{DAMPING}" armature="{ARMATURE}"/>')
+        body = body.add_body(name=f"link{i + 1}", pos=robot.origin_xyz[i], quat=_quat(robot.origin_rpy[i]),
+                             mass=0.5, inertia=[0.005, 0.005, 0.005])
+        body.explicitinertial = True
+        body.add_joint(name=f"j{i + 1}", type=mujoco.mjtJoint.mjJNT_HINGE, axis=robot.axes[i],
+                       range=[robot.lower[i], robot.upper[i]], limited=mujoco.mjtLimited.mjLIMITED_TRUE,
+                       damping=DAMPING, armature=ARMATURE)
         seg = np.asarray(nxt[i])
         if np.linalg.norm(seg) > 1e-6:
-            body.append(f'<geom type="capsule" fromto="0 0 0 {_v(seg)}" size="{r}" mass="0" rgba=".9 .55 .1 1"/>')
-        close.append("</body>")
-    body.append(f'<site name="tool" pos="{_v(robot.tip_xyz)}" size="0.015" rgba="1 0 0 1"/>')
-    actuators = "".join(f'<position joint="j{i + 1}" kp="{KP}" ctrlrange="{_v([robot.lower[i], robot.upper[i]])}" '
-                        'ctrllimited="true"/>' for i in range(7))
-    return (
-        f'<mujoco model="{robot.name}"><compiler angle="radian"/>'
-        f'<option timestep="{TIMESTEP}" gravity="0 0 0"/>'
-        '<visual><global offwidth="640" offheight="480"/></visual>'
-        '<default><geom contype="0" conaffinity="0"/></default>'
-        '<asset><texture name="grid" type="2d" builtin="checker" rgb1=".85 .85 .85" rgb2=".7 .7 .7" width="64" '
-        'height="64"/><material name="grid" texture="grid" texrepeat="8 8"/></asset>'
-        '<worldbody><light pos="0.5 -1 2" dir="-0.2 0.5 -1"/>'
-        '<geom name="table" type="plane" size="1.5 1.5 0.01" material="grid" contype="0" conaffinity="0"/>'
-        + "".join(body) + "".join(reversed(close)) +
-        f"</worldbody><actuator>{actuators}</actuator></mujoco>"
-    )
+            body.add_geom(type=capsule, fromto=[0, 0, 0, *seg], size=[r, 0, 0], mass=0, rgba=[0.9, 0.55, 0.1, 0.5],
+                          contype=0, conaffinity=0)
+    body.add_site(name="tool", pos=robot.tip_xyz, size=[0.02, 0, 0], rgba=[1, 0, 0, 1])
+    for i in range(7):
+        act = spec.add_actuator(name=f"a{i + 1}", target=f"j{i + 1}", trntype=mujoco.mjtTrn.mjTRN_JOINT,
+                                ctrlrange=[robot.lower[i], robot.upper[i]],
+                                ctrllimited=mujoco.mjtLimited.mjLIMITED_TRUE)
+        act.set_to_position(kp=KP)
+    return spec.compile()
 
 
-def simulate(robot, trajectories, *, duration: float = 5.0, video=None, fps: int = 25, size=(480, 360)):
-    """Play trajectories (G, 14, 7) from home. Returns final tool positions (G, 3), the largest joint tracking
-    error (rad) and, with ``video``, writes a GIF (or MP4 where ffmpeg exists) of all trajectories."""
-    os.environ.setdefault("MUJOCO_GL", "egl")  # headless; read when mujoco is first imported
-    import mujoco
+def simulate(robot, trajectories, *, duration: float = 5.0, video=None, fps: int = 10, size=(320, 240),
+             overwrite: bool = False, goals=None, progress=None):
+    """Play trajectories (G, 14, 7) from home. Returns final tool positions (G, 3) and the largest joint tracking
+    error (rad) after settling. With ``video``, writes a GIF or MP4 of the first ``VIDEO_TRAJECTORIES``
+    trajectories and a PNG still of the first one's reached pose; ``goals`` (G, 3) are drawn as green spheres.
+    ``progress(done, total)`` after each trajectory."""
+    mujoco = _mujoco()
 
     trajectories = np.asarray(trajectories, dtype=float)
-    model = mujoco.MjModel.from_xml_string(mjcf(robot))
+    model = build_model(robot, markers=goals)
     data = mujoco.MjData(model)
     site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "tool")
-    frames, finals, worst = [], [], 0.0
+    frames, finals, worst, still = [], [], 0.0, None
     renderer = None
     if video is not None:
-        renderer = mujoco.Renderer(model, size[1], size[0])
+        try:
+            renderer = mujoco.Renderer(model, size[1], size[0])
+        except Exception as exc:  # mujoco raises plain exceptions when no GL context can be made
+            raise ConfigError(f"rendering a video needs OpenGL through EGL (MUJOCO_GL={os.environ.get('MUJOCO_GL')}), "
+                              f"which failed ({exc}): install libegl1 and libgl1 (Debian/Ubuntu), or MUJOCO_GL=osmesa "
+                              "with libosmesa6, or leave out --video") from exc
         cam = mujoco.MjvCamera()
-        cam.lookat[:] = robot.base_xyz + np.array([0.35, 0.0, 0.3])
-        cam.distance, cam.azimuth, cam.elevation = 1.8, 135.0, -20.0
+        # between the base and the goals (or a point in front of the base)
+        aim = np.mean(goals, axis=0) if goals is not None else robot.base_xyz + np.array([0.35, 0.0, 0.3])
+        cam.lookat[:] = 0.5 * (aim + robot.base_xyz) + np.array([0.0, 0.0, 0.15])
+        cam.distance, cam.azimuth, cam.elevation = 1.6, 135.0, -20.0
     settle = 0.5
     n_steps = int(round((duration + settle) / TIMESTEP))
     frame_every = max(1, int(round(1.0 / (fps * TIMESTEP))))
-    for traj in trajectories:
+    for g, traj in enumerate(trajectories):
+        render = renderer is not None and g < VIDEO_TRAJECTORIES
         path = np.concatenate([robot.home[None], traj])
         t_cmd = np.linspace(0.0, duration, len(path))
         mujoco.mj_resetData(model, data)
@@ -104,55 +138,56 @@ def simulate(robot, trajectories, *, duration: float = 5.0, video=None, fps: int
             data.ctrl[:] = target
             mujoco.mj_step(model, data)
             worst = max(worst, float(np.abs(data.qpos - target).max())) if k * TIMESTEP > duration else worst
-            if renderer is not None and k % frame_every == 0:
+            if render and k % frame_every == 0:
                 renderer.update_scene(data, cam)
                 frames.append(renderer.render().copy())
+        if render and still is None:  # the reached pose, at full size
+            big = mujoco.Renderer(model, 2 * size[1], 2 * size[0])
+            big.update_scene(data, cam)
+            still = big.render().copy()
+            big.close()
         finals.append(data.site_xpos[site].copy())
+        if progress is not None:
+            progress(g + 1, len(trajectories))
     if renderer is not None:
-        write_video(video, frames, fps)
+        renderer.close()
+        write_video(video, frames, fps, still=still, overwrite=overwrite)
     return np.array(finals), worst
 
 
-def write_video(path, frames, fps: int) -> None:
-    import shutil
+def write_video(path, frames, fps: int, *, still=None, overwrite: bool = False) -> None:
+    """Write ``frames`` (uint8 H x W x 3) as a GIF (Pillow) or an MP4 (the ffmpeg that imageio-ffmpeg ships), and
+    ``still`` (default the last frame) as a PNG beside it."""
+    import io
+    import tempfile
     from pathlib import Path
+
+    from PIL import Image
 
     from armfleet.io import atomic_write_bytes
 
     path = Path(path)
     if path.suffix.lower() == ".gif":
-        import io
-
-        from PIL import Image
-
         images = [Image.fromarray(f) for f in frames]
         buf = io.BytesIO()
         images[0].save(buf, format="GIF", save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
-        atomic_write_bytes(path, buf.getvalue())
+        data = buf.getvalue()
     elif path.suffix.lower() == ".mp4":
-        if shutil.which("ffmpeg") is None:
-            raise ConfigError("writing .mp4 needs ffmpeg on PATH (apt-get install ffmpeg): or write a .gif")
-        import matplotlib
+        import imageio_ffmpeg
 
-        matplotlib.use("Agg")
-        import matplotlib.animation as animation
-        import matplotlib.pyplot as plt
-
-        fig = plt.figure(figsize=(frames[0].shape[1] / 100, frames[0].shape[0] / 100), dpi=100)
-        ax = fig.add_axes([0, 0, 1, 1])
-        ax.axis("off")
-        im = ax.imshow(frames[0])
-        tmp = path.with_name(f".{path.name}.tmp.mp4")
-        anim = animation.FuncAnimation(fig, lambda f: [im.set_data(f)], frames=frames)
-        anim.save(tmp, writer=animation.FFMpegWriter(fps=fps))
-        plt.close(fig)
-        tmp.replace(path)
+        with tempfile.TemporaryDirectory() as tmp:
+            name = str(Path(tmp) / "video.mp4")
+            height, width = frames[0].shape[:2]
+            writer = imageio_ffmpeg.write_frames(name, (width, height), fps=fps, macro_block_size=1,
+                                                 output_params=["-loglevel", "error"])
+            writer.send(None)
+            for f in frames:
+                writer.send(np.ascontiguousarray(f))
+            writer.close()
+            data = Path(name).read_bytes()
     else:
         raise ConfigError(f"unknown video format {path.suffix!r}: use .gif or .mp4")
-    import io as _io
-
-    from PIL import Image
-
-    still = _io.BytesIO()
-    Image.fromarray(frames[len(frames) // 2]).save(still, format="PNG")
-    atomic_write_bytes(path.with_suffix(".png"), still.getvalue())
+    png = io.BytesIO()
+    Image.fromarray(frames[-1] if still is None else still).save(png, format="PNG")
+    atomic_write_bytes(path, data, overwrite=overwrite)
+    atomic_write_bytes(path.with_suffix(".png"), png.getvalue(), overwrite=overwrite)

@@ -16,6 +16,7 @@ import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import TYPE_CHECKING
+from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
@@ -40,6 +41,19 @@ def _floats(text: str | None, n: int, default: str, what: str) -> list[float]:
     return values
 
 
+def _number(element, attribute: str, joint, path: Path) -> float:
+    text = element.get(attribute)
+    try:
+        value = float(text)
+    except (TypeError, ValueError) as exc:
+        raise FileFormatError(f"joint {joint.get('name')!r} in {path.name}: limit {attribute}={text!r} is not a "
+                              "number: fix the URDF") from exc
+    if not math.isfinite(value):
+        raise FileFormatError(f"joint {joint.get('name')!r} in {path.name}: limit {attribute}={text!r} is not "
+                              "finite: fix the URDF")
+    return value
+
+
 def chain_from_urdf(path: str | Path, *, base_link: str, tip_link: str, n_joints: int = N_JOINTS) -> dict:
     """The kinematic chain from ``base_link`` to ``tip_link`` of a URDF file, as a JSON-ready dict."""
     path = Path(path)
@@ -53,14 +67,23 @@ def chain_from_urdf(path: str | Path, *, base_link: str, tip_link: str, n_joints
             raise FileFormatError(
                 f"{role} link {name!r} is not in {path.name}: choose one of {sorted(links)[:12]}"
             )
-    by_child = {j.find("child").get("link"): j for j in root.findall("joint") if j.find("child") is not None}
-    chain, link = [], tip_link
+    by_child = {}
+    for j in root.findall("joint"):
+        for tag in ("parent", "child"):
+            if j.find(tag) is None or not j.find(tag).get("link"):
+                raise FileFormatError(f"joint {j.get('name')!r} in {path.name} has no <{tag} link=...>: fix the URDF")
+        by_child[j.find("child").get("link")] = j
+    chain, link, seen = [], tip_link, {tip_link}
     while link != base_link:
         if link not in by_child:
             raise FileFormatError(f"no chain of joints from {base_link!r} to {tip_link!r} in {path.name}")
         joint = by_child[link]
         chain.append(joint)
         link = joint.find("parent").get("link")
+        if link in seen:
+            raise FileFormatError(f"the joints of {path.name} form a loop through link {link!r}: armfleet needs a "
+                                  "serial chain (a tree) from the base link to the tip link")
+        seen.add(link)
     chain.reverse()
 
     joints, acc = [], np.eye(4)
@@ -87,9 +110,11 @@ def chain_from_urdf(path: str | Path, *, base_link: str, tip_link: str, n_joints
         else:
             if limit is None or limit.get("lower") is None or limit.get("upper") is None:
                 raise FileFormatError(f"revolute joint {joint.get('name')!r} has no limits in {path.name}")
-            lower, upper = float(limit.get("lower")), float(limit.get("upper"))
+            lower = _number(limit, "lower", joint, path)
+            upper = _number(limit, "upper", joint, path)
         if limit is None or limit.get("velocity") is None:
             raise FileFormatError(f"joint {joint.get('name')!r} has no velocity limit in {path.name}")
+        velocity = _number(limit, "velocity", joint, path)
         joints.append({
             "name": joint.get("name"),
             "type": kind,
@@ -98,7 +123,7 @@ def chain_from_urdf(path: str | Path, *, base_link: str, tip_link: str, n_joints
             "axis": (axis / np.linalg.norm(axis)).tolist(),
             "lower": lower,
             "upper": upper,
-            "velocity": float(limit.get("velocity")),
+            "velocity": velocity,
         })
         acc = np.eye(4)
     if len(joints) != n_joints:
@@ -131,14 +156,15 @@ def _fmt(values) -> str:
 
 def robot_urdf(robot: Robot) -> str:
     """A kinematic URDF of ``robot``: root link ``world``, the base pose as a fixed joint, the 7 joints, the tip."""
-    lines = ['<?xml version="1.0"?>', f'<robot name="{robot.name}">', '  <link name="world"/>']
+    q = quoteattr
+    lines = ['<?xml version="1.0"?>', f'<robot name={q(robot.name)}>', '  <link name="world"/>']
     parent = "world"
 
     def link_and_joint(name, kind, child, xyz, rpy, extra=""):
         nonlocal parent
-        lines.append(f'  <link name="{child}"/>')
-        lines.append(f'  <joint name="{name}" type="{kind}">')
-        lines.append(f'    <parent link="{parent}"/>\n    <child link="{child}"/>')
+        lines.append(f'  <link name={q(child)}/>')
+        lines.append(f'  <joint name={q(name)} type="{kind}">')
+        lines.append(f'    <parent link={q(parent)}/>\n    <child link={q(child)}/>')
         lines.append(f'    <origin xyz="{_fmt(xyz)}" rpy="{_fmt(rpy)}"/>{extra}')
         lines.append("  </joint>")
         parent = child

@@ -1,0 +1,71 @@
+"""The README's shell blocks, run as written: "Your own robot" with the model that ships (default suite), the Quick
+start's main job (slow: about 3 minutes)."""
+
+import re
+import shlex
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+
+
+def section_commands(title: str) -> list[str]:
+    """The commands of the ```bash blocks of the README section ``title`` (continuation lines joined,
+    comments dropped, `pip install` steps left out: the test runs in the installed environment)."""
+    text = (ROOT / "README.md").read_text()
+    body = text.split(f"## {title}\n", 1)[1].split("\n## ", 1)[0]
+    commands = []
+    for block in re.findall(r"```bash\n(.*?)```", body, re.S):
+        for cmd in block.replace("\\\n", " ").splitlines():
+            cmd = cmd.split("  #")[0].strip()
+            if not cmd or cmd.startswith("#"):
+                continue
+            for part in cmd.split(" && "):
+                if not part.startswith("pip install"):
+                    commands.append(part)
+    return commands
+
+
+def run_in(cwd: Path, command: str) -> subprocess.CompletedProcess:
+    argv = shlex.split(command)
+    if argv[0] == "python":
+        argv[0] = sys.executable
+    elif argv[0] == "armfleet":
+        argv[0] = str(BIN / "armfleet")
+    return subprocess.run(argv, cwd=cwd, capture_output=True, text=True)
+
+
+def test_your_own_robot_runs_as_written(tmp_path):
+    commands = section_commands("Your own robot")
+    assert [shlex.split(c)[:2] for c in commands] == [
+        ["python", "examples/make_demos.py"], ["armfleet", "robots"], ["armfleet", "adapt"], ["armfleet", "act"],
+        ["armfleet", "simulate"]]
+    shutil.copytree(ROOT / "examples", tmp_path / "examples")
+    runs = [run_in(tmp_path, c) for c in commands]
+    for command, run in zip(commands, runs):
+        assert run.returncode == 0, (command, run.stderr[-2000:])
+        assert "Traceback" not in run.stderr
+    act = runs[3].stdout.splitlines()
+    assert len(act) == 4 and all(re.match(r"goal \d: predicted end \[.*\], error \d+\.\d\d cm$", line) for line in act)
+    assert "wrote 4 checked trajectories" in runs[3].stderr
+    sim = [line for line in runs[4].stdout.splitlines() if line.startswith("trajectory")]
+    assert len(sim) == 4
+    video = next(shlex.split(commands[4])[i + 1] for i, a in enumerate(shlex.split(commands[4])) if a == "--video")
+    assert (tmp_path / video).read_bytes()[:3] == b"GIF" and (tmp_path / video).with_suffix(".png").exists()
+
+
+@pytest.mark.slow
+def test_quick_start_main_job_runs_as_written(tmp_path):
+    text = (ROOT / "README.md").read_text()
+    block = re.search(r"## Quick start.*?```bash\n(.*?)```", text, re.S).group(1).strip()
+    main_job = block.split(" && ", 1)[1]
+    run = run_in(tmp_path, main_job)
+    assert run.returncode == 0, run.stderr[-2000:]
+    out = shlex.split(main_job)[shlex.split(main_job).index("--out") + 1]
+    report = (tmp_path / out / "report.md").read_text()
+    assert "This is a smoke run" in report and "mean reaching error" in run.stdout

@@ -1,0 +1,35 @@
+"""`armfleet meta-train` killed mid-run resumes from its last saved state, bit-identical to an uninterrupted run."""
+
+import signal
+import subprocess
+import time
+
+from conftest import ARMFLEET, run_cli
+
+
+def test_meta_train_resumes_after_sigkill(trained_model, tmp_path):
+    d = trained_model
+    args = ["meta-train", "--method", "ours", "--data", d / "data", "--vae", d / "vae", "--epochs", "300",
+            "--meta-batch", "8", "--save-every", "20"]
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen([ARMFLEET, *map(str, args), "--out", str(killed)], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    state = killed / "resume" / "config.json"
+    deadline = time.time() + 300
+    while not state.exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.02)
+    assert state.exists(), "no training state was saved"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not (killed / "params.safetensors").exists(), "the training finished before it could be killed"
+    resumed = run_cli(*args, "--out", killed)
+    assert "resumed from epoch" in resumed.stderr
+    assert not (killed / "resume").exists()
+    whole = tmp_path / "whole"
+    run_cli(*args, "--out", whole)
+    assert (killed / "params.safetensors").read_bytes() == (whole / "params.safetensors").read_bytes()
+    assert (killed / "metrics.jsonl").read_text() == (whole / "metrics.jsonl").read_text()
+    # a finished model is not trained again without --overwrite, and another training's state is not resumed
+    again = run_cli(*args, "--out", killed, ok=False)
+    assert again.returncode == 2 and "pass --overwrite" in again.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["killed", "whole"]
