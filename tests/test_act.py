@@ -1,6 +1,6 @@
 """`act` never writes an unsafe or far-off trajectory: a property test over goals inside and far outside the
 workspace and durations from 0 to inf, each written trajectory checked independently (pinocchio for the reach,
-our own dense collision model at 4x the density act uses)."""
+our own collision model at other, denser postures than act checks)."""
 
 import math
 
@@ -44,7 +44,8 @@ durations = st.one_of(st.sampled_from([0.0, 1e-9, 0.05, 1.0, 5.0, 3600.0, 1e6, m
                       st.floats(0.01, 100.0))
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=40, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(goals=st.lists(st.one_of(inside, inside, far, huge), min_size=1, max_size=6), duration=durations,
        clip=st.booleans(), max_error_cm=st.sampled_from([0.5, 3.0, 20.0]))
 def test_act_writes_only_safe_accurate_trajectories(policy, pin_arm, tmp_path_factory, goals, duration, clip,
@@ -75,7 +76,7 @@ def test_act_writes_only_safe_accurate_trajectories(policy, pin_arm, tmp_path_fa
         steps = np.diff(np.concatenate([robot.home[None], traj]), axis=0)
         assert np.all(np.abs(steps) / dt <= robot.velocity * (1 + 1e-9))
         path_q = np.concatenate([robot.home[None], traj])
-        u = np.linspace(0, 1, 33)[:, None, None]
+        u = np.linspace(0, 1, 47)[:, None, None]  # act checks k/32 of each interval; these are k/46
         dense = (path_q[:-1][None] + u * np.diff(path_q, axis=0)[None]).reshape(-1, 7)
         assert np.all(posture_reasons(chain_frames(robot.kin_params(), dense).points, model, (), np) == OK)
         reach = np.linalg.norm(pin_fk(pin_arm, traj[-1]) - goals[g])

@@ -23,7 +23,7 @@ class Reproduce:
     out: Path
     """the run directory: new, or an earlier run of the same options, which resumes where it stopped"""
     preset: Literal["quick", "paper"] = "quick"
-    """quick: a smoke run of the whole protocol at reduced size (4 x 24 robots, 150 epochs; about 3 min on 2 cores;
+    """quick: a smoke run of the whole protocol at reduced size (4 x 24 robots, 150 epochs; about 5 min on 2 cores;
     its numbers say nothing about the method); paper: the paper's sizes (400 robots, 200 targets, 1000 epochs;
     about 20 min)"""
     per_platform: Annotated[int | None, tyro.conf.arg(metavar="INT")] = None

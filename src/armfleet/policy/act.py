@@ -7,9 +7,11 @@ would (and marked). Each trajectory is then refused, with its reason, when
 1. a command is not finite or beyond +-2 pi: the goal lies far outside what the model knows;
 2. a command leaves the position limits (without ``clip``);
 3. the executed motion (home -> commands at equal intervals over ``duration`` s, linear in between) exceeds a
-   velocity limit or collides (:func:`armfleet.planning.trajectory.check_commands`);
-4. its predicted reach, the tool point of the last command on the robot description (float64 FK), misses the
-   goal by more than ``max_error`` m; a goal that IK cannot reach either is named out of reach.
+   velocity limit or collides, checked at ``DENSE`` postures per interval
+   (:func:`armfleet.planning.trajectory.check_commands`);
+4. its predicted reach, the tool point of the last command (float64 FK of the adapted policy's robot: the
+   description, with its tool point calibrated where the demonstrations showed it wrong), misses the goal by
+   more than ``max_error`` m; a goal that IK cannot reach either is named out of reach.
 
 A trajectory that passes all four is *accepted*. :func:`plan_actions` decides, writing nothing; the CLI writes
 all accepted trajectories only when none was refused, or, asked to (``--partial``), the accepted ones with
@@ -33,7 +35,10 @@ from armfleet.validate import RADIAN_BOUND
 
 #: the longest motion act plans (s): 14 commands over more than an hour is no reaching motion
 MAX_DURATION = 3600.0
-#: default accuracy threshold (m): the accuracy of today's best models is 1-2 cm (README, Results)
+#: collision-check samples per command interval (the executed motion is linear between commands)
+DENSE = 32
+#: default accuracy threshold (m): the shipped model reaches its run's novel robots to 1.6 cm on average, and
+#: other training seeds of the same protocol to 2.7 and 5.3 cm (README, Results)
 MAX_ERROR = 0.03
 
 
@@ -111,7 +116,7 @@ def _plan(policy, goals: np.ndarray, cfg: ActConfig) -> ActPlan:
     for g in range(len(goals)):
         if not usable[g]:
             reasons[g] = "the policy's commands are not finite joint values"
-        elif (why := check_commands(robot, commands[g], model, duration=cfg.duration)) is not None:
+        elif (why := check_commands(robot, commands[g], model, duration=cfg.duration, dense=DENSE)) is not None:
             reasons[g] = why + ("" if cfg.clip or "limits" not in why else " (--clip clips it)")
     for g in range(len(goals)):
         if g not in reasons and not error[g] <= cfg.max_error:
