@@ -70,7 +70,8 @@ class Adapt:
     armfleet.data.demos)."""
 
     model: Path
-    """an `armfleet reproduce` run directory or an `armfleet meta-train` output"""
+    """a shipped model's name (`armfleet models`, e.g. paper-b-ours), an `armfleet meta-train` output, or an
+    `armfleet reproduce` run directory (its scenario (b) model of ours)"""
     robot: Path
     """the robot description (`armfleet robots import`)"""
     demos: Path
