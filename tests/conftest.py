@@ -1,5 +1,7 @@
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +29,16 @@ def run_cli(*args, ok: bool = True):
     if ok:
         assert run.returncode == 0, run.stderr[-2000:]
     return run
+
+
+def sigkill_when(proc: subprocess.Popen, path: Path, *, seconds: float = 300, poll: float = 0.02) -> bool:
+    """SIGKILL ``proc`` as soon as ``path`` exists; False if it never appeared (the process ended or timed out)."""
+    deadline = time.time() + seconds
+    while not path.exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(poll)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    return path.exists()
 
 
 @pytest.fixture(scope="session")

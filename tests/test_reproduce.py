@@ -1,14 +1,13 @@
 """`armfleet reproduce` end to end on a tiny preset, and resuming an interrupted run."""
 
 import json
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import sigkill_when
 
 from armfleet.eval import mean_ci95, novel_robots, splits
 from armfleet.robots import make_fleet
@@ -81,12 +80,7 @@ def test_interrupted_run_resumes_without_redoing_units(tmp_path):
     args = [ARMFLEET, "reproduce", "--out", str(out), *TINY, "--scenarios", "a,b", "--methods", "ours,maml"]
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     first = out / "units" / "a" / "ours" / "eval.json"
-    deadline = time.time() + 300
-    while not first.exists() and time.time() < deadline and proc.poll() is None:
-        time.sleep(0.2)
-    assert first.exists(), "the first unit never finished"
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    assert sigkill_when(proc, first, poll=0.2), "the first unit never finished"
     assert not (out / "results.json").exists(), "the run finished before it could be interrupted"
     stamp = first.stat().st_mtime_ns
     data_stamp = (out / "data" / "arrays.npz").stat().st_mtime_ns

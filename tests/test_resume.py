@@ -1,10 +1,8 @@
 """`armfleet meta-train` killed mid-run resumes from its last saved state, bit-identical to an uninterrupted run."""
 
-import signal
 import subprocess
-import time
 
-from conftest import ARMFLEET, run_cli
+from conftest import ARMFLEET, run_cli, sigkill_when
 
 
 def test_meta_train_resumes_after_sigkill(trained_model, tmp_path):
@@ -14,13 +12,7 @@ def test_meta_train_resumes_after_sigkill(trained_model, tmp_path):
     killed = tmp_path / "killed"
     proc = subprocess.Popen([ARMFLEET, *map(str, args), "--out", str(killed)], stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
-    state = killed / "resume" / "config.json"
-    deadline = time.time() + 300
-    while not state.exists() and time.time() < deadline and proc.poll() is None:
-        time.sleep(0.02)
-    assert state.exists(), "no training state was saved"
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    assert sigkill_when(proc, killed / "resume" / "config.json"), "no training state was saved"
     assert not (killed / "params.safetensors").exists(), "the training finished before it could be killed"
     resumed = run_cli(*args, "--out", killed)
     assert "resumed from epoch" in resumed.stderr

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import tyro
 
-from armfleet.checkpoint import output_kind, save_checkpoint
+from armfleet.checkpoint import output_kind
 from armfleet.cli.common import command_line, err, out, progress_bar
 from armfleet.data import TargetConfig, load_dataset, sample_targets, to_jsonable
 from armfleet.errors import ConfigError
@@ -212,15 +212,10 @@ class MetaTrain:
                                "train_robots": [ds.robots[i].name for i in ids],
                                "match_distance_m": {"mean": float(dist[ds.valid].mean()),
                                                     "max": float(dist[ds.valid].max())}}}
-            if self.policy is None:
-                save_checkpoint(self.out, params, kind="meta", overwrite=True,
-                                config={"method": to_jsonable(method), "vae_dir": "vae", "policy_dir": None,
-                                        "targets": ds.manifest["config"]["targets"], "train_latents": latents,
-                                        **about}, copies={"vae": self.vae}, files={"metrics.jsonl": log.text()})
-            else:  # overwrite: replaces this run's own in-progress directory
-                save_model(self.out, params, method, vae_dir=self.vae, policy_dir=self.policy,
-                           targets=ds.manifest["config"]["targets"], train_latents=latents, about=about,
-                           overwrite=True, files={"metrics.jsonl": log.text()})
+            # overwrite: replaces this run's own in-progress directory
+            save_model(self.out, params, method, vae_dir=self.vae, policy_dir=self.policy,
+                       targets=ds.manifest["config"]["targets"], train_latents=latents, about=about,
+                       overwrite=True, files={"metrics.jsonl": log.text()})
         if resume.resumed_from:
             err.print(f"resumed from epoch {resume.resumed_from}")
         err.print(f"trained in {seconds:.1f} s")

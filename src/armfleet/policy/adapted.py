@@ -67,14 +67,17 @@ def _box(value, source: str) -> tuple[np.ndarray, np.ndarray]:
 def save_model(directory, params, method: MethodConfig, *, vae_dir, policy_dir, targets: dict, train_latents,
                about: dict, overwrite: bool = False, files: dict | None = None) -> Path:
     """Write a self-contained meta-model directory: the meta-parameters (a ``meta`` checkpoint) with copies of
-    its VAE (``vae/``) and sub-policy (``policy/``), so the directory works wherever it is copied. ``targets``:
+    its VAE (``vae/``) and sub-policy (``policy/``; ``policy_dir`` None: a model without one, which ``adapt``
+    refuses), so the directory works wherever it is copied. ``targets``:
     the workspace box (``center``, ``half_extents``); ``train_latents``: the task latents of the training robots
     (None for MAML); ``about``: ``{"about": {...}}``, what made it (command, commit, training), kept in its
     config."""
-    config = {"method": dataclasses.asdict(method), "vae_dir": "vae", "policy_dir": "policy", "targets": targets,
+    copies = {"vae": vae_dir} if policy_dir is None else {"vae": vae_dir, "policy": policy_dir}
+    config = {"method": dataclasses.asdict(method), "vae_dir": "vae",
+              "policy_dir": None if policy_dir is None else "policy", "targets": targets,
               "train_latents": train_latents, **about}
     return save_checkpoint(directory, params, kind="meta", config=config, overwrite=overwrite, files=files,
-                           copies={"vae": vae_dir, "policy": policy_dir})
+                           copies=copies)
 
 
 def resolve_model(name: str | Path) -> Path:
