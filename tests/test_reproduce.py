@@ -54,7 +54,10 @@ def test_tiny_preset_end_to_end(tmp_path):
     assert results["preset"] == "quick" and results["commit"]
     assert set(results["scenarios"]) == {"a", "b", "c", "d10", "d20"}
     for scenario, result in results["scenarios"].items():
-        assert set(result["methods"]) == {"ours", "maml", "versa", "avi", "no_adapt", "oracle"}
+        assert set(result["methods"]) == {"ours", "maml", "versa", "avi", "no_adapt", "oracle", "calibrated_ik"}
+        # the engineer's reference needs no learning: 8 link scales fitted to 5 exact end positions give the
+        # kinematics to well under a millimetre in the workspace (test_robots), so IK on them reaches within 5 mm
+        assert result["methods"]["calibrated_ik"]["mean_cm"] < 0.5
         n_robots = 8 if scenario in ("a", "b", "c", "d10", "d20") else None
         for method, res in result["methods"].items():
             assert np.isfinite(res["mean_cm"]) and res["mean_cm"] > 0
@@ -79,15 +82,15 @@ def test_interrupted_run_resumes_without_redoing_units(tmp_path):
     out = tmp_path / "run"
     args = [ARMFLEET, "reproduce", "--out", str(out), *TINY, "--scenarios", "a,b", "--methods", "ours,maml"]
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    first = out / "units" / "a" / "ours" / "eval.json"
+    first = out / "units" / "a" / "ours" / "seed-0" / "eval.json"
     assert sigkill_when(proc, first, poll=0.2), "the first unit never finished"
     assert not (out / "results.json").exists(), "the run finished before it could be interrupted"
     stamp = first.stat().st_mtime_ns
-    data_stamp = (out / "data" / "arrays.npz").stat().st_mtime_ns
+    data_stamp = (out / "data" / "manifest.json").stat().st_mtime_ns
     rerun = subprocess.run(args, capture_output=True, text=True)
     assert rerun.returncode == 0, rerun.stderr[-2000:]
     assert first.stat().st_mtime_ns == stamp
-    assert (out / "data" / "arrays.npz").stat().st_mtime_ns == data_stamp
-    assert "a/ours: done, skipped" in rerun.stderr and "dataset: done, skipped" in rerun.stderr
+    assert (out / "data" / "manifest.json").stat().st_mtime_ns == data_stamp
+    assert "a/ours/seed-0: done, skipped" in rerun.stderr and "dataset: done, skipped" in rerun.stderr
     assert json.loads((out / "results.json").read_text())["scenarios"]["b"]["methods"]["maml"]["mean_cm"] > 0
     assert not list(out.rglob(".*.tmp")) and not list(out.rglob(".model.*"))

@@ -7,6 +7,7 @@ import pytest
 from armfleet.errors import (ArmfleetError, FileFormatError, NonFiniteError, ShapeError, UnitsError,
                              UnknownPlatformError, UnreachableError)
 from armfleet.robots import PLATFORMS, Robot, inverse_kinematics, load, make_fleet
+from armfleet.robots.calibrate import calibrate_scales
 
 
 def test_platform_names():
@@ -84,3 +85,16 @@ def test_ik_postures_are_similar_on_similar_robots():
     q, err = solve_ik([base, near], targets, key=jax.random.PRNGKey(0))
     assert err.max() < 1e-3
     assert np.abs(q[0] - q[1]).max() < 0.2
+
+
+@pytest.mark.parametrize("platform", PLATFORMS)
+def test_link_scale_calibration_recovers_a_variants_kinematics(platform):
+    """5 end positions of a variant (link factors in [0.8, 1.2]) at random postures determine its FK: the tool
+    point is linear in the 8 scale factors, so the least-squares fit leaves only the ridge's small bias."""
+    rng = np.random.default_rng(7)
+    nominal, true = load(platform), make_fleet((platform,), 1, seed=5)[0]
+    q = rng.uniform(0.3 * nominal.lower, 0.3 * nominal.upper, (5, 7))
+    cal = calibrate_scales(nominal, q, true.fk(q))
+    assert cal.before.mean() > 0.01 and cal.after.max() < 2e-4
+    held_out = rng.uniform(0.3 * nominal.lower, 0.3 * nominal.upper, (200, 7))
+    assert np.abs(cal.robot.fk(held_out) - true.fk(held_out)).max() < 1e-3

@@ -53,3 +53,7 @@ class OutputError(ArmfleetError, OSError):
 
     def __str__(self) -> str:  # OSError would format (errno, strerror)
         return str(self.args[0])
+
+
+class ExecutorError(ArmfleetError, RuntimeError):
+    """A work unit failed (it raised, or its worker died more often than the retries allow)."""

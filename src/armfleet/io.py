@@ -278,13 +278,20 @@ def output_lock(path: str | Path) -> Iterator[None]:
 
 
 @contextmanager
-def claim_directory(directory: str | Path, kind: str, *, overwrite: bool) -> Iterator[Path]:
+def claim_directory(directory: str | Path, kind: str, *, overwrite: bool,
+                    resumable: bool = False) -> Iterator[Path]:
     """What a command does before its work: check that ``directory`` may become an output of ``kind`` and lock it
-    for the command's duration."""
+    for the command's duration. With ``resumable``, an unfinished output of ``kind`` is accepted as well (the
+    command resumes it)."""
     directory = Path(directory)
-    check_directory(directory, kind, overwrite=overwrite)
+
+    def check():
+        if not (resumable and is_resumable(directory, kind)):
+            check_directory(directory, kind, overwrite=overwrite)
+
+    check()
     with output_lock(directory):
-        check_directory(directory, kind, overwrite=overwrite)
+        check()
         yield directory
 
 

@@ -37,3 +37,10 @@ def progress_bar():
             bar.update(tasks[stage], completed=done, total=total, description=label or stage)
 
         yield update
+
+
+def executor_config(name: str, address: str | None, workers: int | None):
+    """The executor options of a command (``--executor --address --workers``) as an :class:`ExecutorConfig`."""
+    from armfleet.executors import ExecutorConfig
+
+    return ExecutorConfig(name=name, address=address, workers=workers)

@@ -5,13 +5,17 @@ from __future__ import annotations
 import dataclasses
 import time
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
+import tyro
 from rich.table import Table
 
-from armfleet.cli.common import err, out, progress_bar
-from armfleet.data import GenerateConfig, TargetConfig, generate, summarize
+from armfleet.cli.common import err, executor_config, out, progress_bar
+from armfleet.data import GenerateConfig, TargetConfig
 from armfleet.data.dataset import DATASET_KIND
+from armfleet.data.generate import summary_rows
+from armfleet.data.shards import SHARD_ROBOTS, write_dataset
+from armfleet.executors import make_executor
 from armfleet.io import claim_directory
 
 
@@ -20,7 +24,8 @@ class Generate:
     """Generate the fleet's reaching trajectories (robots, shared targets, 14-step joint trajectories)."""
 
     out: Path
-    """output directory: new, or an earlier dataset with --overwrite (replaced atomically)"""
+    """output directory: new, an unfinished dataset of the same options (resumed), or an earlier dataset with
+    --overwrite (replaced)"""
     platforms: str = "yumi,gen3,panda,baxter"
     """comma-separated platforms"""
     per_platform: int = 100
@@ -35,6 +40,14 @@ class Generate:
     """targets on a plane at fixed height (the paper's 2-D variant)"""
     overwrite: bool = False
     """replace an earlier dataset at --out"""
+    executor: Literal["local", "ray"] = "local"
+    """where the shards are computed: local (this process) or ray (one task per shard; pip install ray)"""
+    address: Annotated[str | None, tyro.conf.arg(metavar="ADDR")] = None
+    """with --executor ray: an existing Ray cluster (auto or HOST:PORT); default a local cluster of --workers"""
+    workers: Annotated[int | None, tyro.conf.arg(metavar="INT")] = None
+    """with --executor ray and no --address: CPUs of the local Ray cluster (default all)"""
+    shard_robots: int = SHARD_ROBOTS
+    """robots per shard (one work unit each); the data do not depend on it"""
 
     def config(self) -> GenerateConfig:
         return GenerateConfig(
@@ -45,20 +58,22 @@ class Generate:
 
     def run(self) -> None:
         cfg = self.config()
+        ex_cfg = executor_config(self.executor, self.address, self.workers)
         start = time.perf_counter()
-        with claim_directory(self.out, DATASET_KIND, overwrite=self.overwrite):
+        with claim_directory(self.out, DATASET_KIND, overwrite=self.overwrite, resumable=True):
+            executor = make_executor(ex_cfg)  # Ray starts before this process runs any JAX computation
             with progress_bar() as update:
-                ds = generate(cfg, progress=update)
-            ds.save(self.out, overwrite=self.overwrite)
+                counts = write_dataset(cfg, self.out, executor=executor, shard_robots=self.shard_robots,
+                                       overwrite=self.overwrite, progress=update)
         err.print(f"wrote {self.out} in {time.perf_counter() - start:.1f} s")
-        print_summary(ds)
+        print_summary(summary_rows(counts), len(cfg.platforms) * cfg.per_platform, cfg.targets.count)
 
 
-def print_summary(ds) -> None:
-    table = Table(title=f"{len(ds.robots)} robots x {len(ds.targets)} targets")
+def print_summary(rows, n_robots: int, n_targets: int) -> None:
+    table = Table(title=f"{n_robots} robots x {n_targets} targets")
     for col in ("platform", "robots", "IK success", "straight", "RRT", "valid", "dropped", "drop reasons"):
         table.add_column(col, justify="left" if col in ("platform", "drop reasons") else "right")
-    for row in summarize(ds):
+    for row in rows:
         reasons = ", ".join(f"{k}: {v}" for k, v in row["drop_reasons"].items()) or "-"
         table.add_row(row["platform"], str(row["robots"]), f"{100 * row['ik_success']:.2f}%", str(row["straight"]),
                       str(row["rrt"]), str(row["valid"]), str(row["dropped"]), reasons)

@@ -10,9 +10,12 @@ from typing import Annotated, Literal
 import tyro
 from rich.table import Table
 
-from armfleet.cli.common import command_line, err, out, progress_bar
+from armfleet.cli.common import command_line, err, executor_config, out, progress_bar
 from armfleet.data import TargetConfig
 from armfleet.eval import PRESETS, reproduce
+from armfleet.eval.reproduce import RUN_KIND
+from armfleet.executors import make_executor
+from armfleet.io import check_directory, is_resumable
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,8 +49,18 @@ class Reproduce:
     """comma-separated subset of a,b,c,d10,d20"""
     seed: int = 0
     """seed of the dataset, the trainings, the demonstrations and the samples"""
+    seeds: int = 1
+    """training seeds: every scenario x method is trained and evaluated this many times (other initialisations,
+    demonstrations and samples; same data, VAE and sub-policy) and reported with its interval across seeds"""
     overwrite: bool = False
     """start afresh in a run directory that holds a run of another config"""
+    executor: Literal["local", "ray"] = "local"
+    """where the units run: local (this process) or ray (dataset shards and scenario x method x seed units as Ray
+    tasks; pip install ray)"""
+    address: Annotated[str | None, tyro.conf.arg(metavar="ADDR")] = None
+    """with --executor ray: an existing Ray cluster (auto or HOST:PORT); default a local cluster of --workers"""
+    workers: Annotated[int | None, tyro.conf.arg(metavar="INT")] = None
+    """with --executor ray and no --address: CPUs of the local Ray cluster (default all)"""
 
     def config(self):
         cfg = PRESETS[self.preset]
@@ -56,7 +69,7 @@ class Reproduce:
             data = dataclasses.replace(data, per_platform=self.per_platform)
         if self.targets is not None:
             data = dataclasses.replace(data, targets=TargetConfig(count=self.targets))
-        changes = {"data": data, "seed": self.seed}
+        changes = {"data": data, "seed": self.seed, "seeds": self.seeds}
         if self.epochs is not None:
             changes["train"] = dataclasses.replace(cfg.train, epochs=self.epochs)
         if self.n_test is not None:
@@ -75,10 +88,14 @@ class Reproduce:
 
     def run(self) -> None:
         cfg = self.config()  # every option checked before anything is written
+        ex_cfg = executor_config(self.executor, self.address, self.workers)
+        if not is_resumable(self.out, RUN_KIND):  # refuse a wrong --out before starting Ray
+            check_directory(self.out, RUN_KIND, overwrite=self.overwrite)
         start = time.perf_counter()
+        executor = make_executor(ex_cfg)  # Ray starts before this process runs any JAX computation
         with progress_bar() as update:
             results = reproduce(self.out, cfg, preset=self.preset, progress=update, log=lambda msg: err.log(msg),
-                                overwrite=self.overwrite, command=command_line())
+                                overwrite=self.overwrite, command=command_line(), executor=executor)
         err.print(f"finished in {time.perf_counter() - start:.0f} s: {self.out / 'report.md'}")
         print_table(results)
 

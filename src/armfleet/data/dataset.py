@@ -25,6 +25,8 @@ FORMAT_VERSION = 1
 #: the output kind of a dataset directory (armfleet.io)
 DATASET_KIND = "dataset"
 ARRAYS = ("targets", "trajectories", "end_positions", "valid", "reason", "planner", "ik_error")
+#: the arrays with a leading robot axis (a shard of a sharded dataset holds these for its robots)
+PER_ROBOT = ARRAYS[1:]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -54,27 +56,45 @@ class Dataset:
         return Path(directory)
 
 
-def load_dataset(directory: str | Path) -> Dataset:
-    """Read a dataset written by ``armfleet generate``; every problem is one :class:`FileFormatError` line."""
+def load_dataset(directory: str | Path, robots=None) -> Dataset:
+    """Read a dataset written by ``armfleet generate`` (sharded, format 2) or by :meth:`Dataset.save` (one file,
+    format 1); every problem is one :class:`FileFormatError` line.
+
+    ``robots`` (optional): the robots to read, as fleet indices or names, in that order; of a sharded dataset only
+    the shards that hold them are read.
+    """
     directory = Path(directory)
     if not directory.is_dir():
         raise FileFormatError(f"dataset {str(directory)!r} is not a directory: run `armfleet generate --out DIR`")
+    if not (directory / "manifest.json").exists() and (directory / "pending.json").exists():
+        raise FileFormatError(f"dataset {str(directory)!r} is unfinished: rerun the `armfleet generate` that wrote "
+                              "it to complete it")
     manifest = read_json(directory / "manifest.json", what="dataset manifest")
-    if manifest.get("format") != FORMAT or manifest.get("format_version") != FORMAT_VERSION:
+    version = manifest.get("format_version")
+    if manifest.get("format") != FORMAT or version not in (FORMAT_VERSION, 2):
         raise FileFormatError(
             f"{str(directory)!r} is format {manifest.get('format')!r} v{manifest.get('format_version')!r}, "
-            f"expected {FORMAT!r} v{FORMAT_VERSION}: regenerate it with this armfleet"
+            f"expected {FORMAT!r} v{FORMAT_VERSION} or v2: regenerate it with this armfleet"
         )
     try:
-        robots_json = json.loads((directory / "robots.json").read_text())
-        with np.load(directory / "arrays.npz", allow_pickle=False) as npz:
-            arrays = {k: npz[k] for k in ARRAYS}
-    except (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile) as exc:
+        if version == 2:
+            robots_json, arrays = _read_shards(directory, manifest, robots)
+        else:
+            robots_json = json.loads((directory / "robots.json").read_text())
+            with np.load(directory / "arrays.npz", allow_pickle=False) as npz:
+                arrays = {k: npz[k] for k in ARRAYS}
+    except (OSError, EOFError, ValueError, KeyError, TypeError, zipfile.BadZipFile) as exc:
+        if isinstance(exc, FileFormatError):
+            raise
         raise FileFormatError(f"dataset {str(directory)!r} is corrupt ({exc}): regenerate it") from exc
     if not isinstance(robots_json, list) or not all(isinstance(d, dict) for d in robots_json):
         raise FileFormatError(f"dataset {str(directory)!r}: robots.json is not a list of robots: regenerate it")
-    robots = [Robot.from_dict(d, source=f"robot {i} of {str(directory)!r}") for i, d in enumerate(robots_json)]
-    n_r, n_t = len(robots), len(arrays["targets"])
+    if version == 1 and robots is not None:
+        pick = _robot_positions([d.get("name") for d in robots_json], robots, directory)
+        robots_json = [robots_json[i] for i in pick]
+        arrays = {k: (v if k == "targets" else v[pick]) for k, v in arrays.items()}
+    robot_list = [Robot.from_dict(d, source=f"robot {i} of {str(directory)!r}") for i, d in enumerate(robots_json)]
+    n_r, n_t = len(robot_list), len(arrays["targets"])
     expected = {"targets": (n_t, 3), "trajectories": (n_r, n_t, 14, 7), "end_positions": (n_r, n_t, 3),
                 "valid": (n_r, n_t), "reason": (n_r, n_t), "planner": (n_r, n_t), "ik_error": (n_r, n_t)}
 
@@ -83,4 +103,49 @@ def load_dataset(directory: str | Path) -> Dataset:
             raise FileFormatError(
                 f"dataset {str(directory)!r}: {name} has shape {arrays[name].shape}, expected {shape}: regenerate it"
             )
-    return Dataset(robots=robots, manifest=manifest, **arrays)
+    return Dataset(robots=robot_list, manifest=manifest, **arrays)
+
+
+def _robot_positions(names: list, wanted, directory: Path) -> list[int]:
+    """Fleet positions of ``wanted`` (indices or names)."""
+    index = {n: i for i, n in enumerate(names)}
+    out = []
+    for w in wanted:
+        if isinstance(w, str):
+            if w not in index:
+                raise FileFormatError(f"robot {w!r} is not in dataset {str(directory)!r}: it has {names[:4]}...")
+            out.append(index[w])
+        elif isinstance(w, (int, np.integer)) and not isinstance(w, bool) and 0 <= int(w) < len(names):
+            out.append(int(w))
+        else:
+            raise FileFormatError(f"robot {w!r} is not a robot index of dataset {str(directory)!r} "
+                                  f"(0 to {len(names) - 1}) nor a name")
+    return out
+
+
+def _read_shards(directory: Path, manifest: dict, robots) -> tuple[list, dict]:
+    shards = manifest["shards"]
+    cfg = manifest["config"]
+    per = int(cfg["per_platform"])
+    names = [f"{p}_{k:03d}" for p in cfg["platforms"] for k in range(per)]
+    wanted = list(range(len(names))) if robots is None else _robot_positions(names, robots, directory)
+    targets = np.load(directory / "targets.npy", allow_pickle=False)
+    robots_json, parts = [], {k: [] for k in PER_ROBOT}
+    cache: dict[str, tuple] = {}
+    for pos in wanted:
+        shard = next((s for s in shards if s["robots"][0] <= pos < s["robots"][1]), None)
+        if shard is None:
+            raise FileFormatError(f"dataset {str(directory)!r}: no shard holds robot {pos}: regenerate it")
+        if shard["name"] not in cache:
+            cache.clear()  # one shard in memory at a time (robots are usually asked for in order)
+            with np.load(directory / "shards" / f"{shard['name']}.npz", allow_pickle=False) as npz:
+                cache[shard["name"]] = (json.loads((directory / "shards" / f"{shard['name']}.json").read_text()),
+                                        {k: npz[k] for k in PER_ROBOT})
+        shard_robots, shard_arrays = cache[shard["name"]]
+        j = pos - shard["robots"][0]
+        robots_json.append(shard_robots[j])
+        for k in PER_ROBOT:
+            parts[k].append(shard_arrays[k][j])
+    arrays = {k: (np.stack(v) if v else np.zeros((0,) + (), dtype=np.float64)) for k, v in parts.items()}
+    arrays["targets"] = targets
+    return robots_json, arrays

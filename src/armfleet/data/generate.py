@@ -96,22 +96,49 @@ def generate(cfg: GenerateConfig, *, progress: Callable[[str, int, int], None] |
     return Dataset(robots=robots, targets=targets, manifest=manifest, **arrays)
 
 
+def count_outcomes(platforms: list[str], valid, reason, planner, ik_error, *, tolerance: float = 1e-3) -> dict:
+    """Per platform, the counts behind :func:`summarize` for robots with these ``platforms`` and their (R, N)
+    outcome arrays; counts of disjoint sets of robots add up (:func:`merge_counts`), so a sharded run summarises
+    without holding the data."""
+    counts = {}
+    platforms = np.asarray(platforms)
+    for p in dict.fromkeys(platforms.tolist()):
+        sel = platforms == p
+        r, pl = reason[sel], planner[sel]
+        counts[p] = {
+            "robots": int(sel.sum()), "pairs": int(r.size),
+            "ik_ok": int((ik_error[sel] <= tolerance).sum()),
+            "straight": int(((pl == 0) & (r == OK)).sum()), "rrt": int(((pl == 1) & (r == OK)).sum()),
+            "valid": int(valid[sel].sum()), "dropped": int((~valid[sel]).sum()),
+            "drop_reasons": {REASONS[c]: int((r == c).sum()) for c in np.unique(r) if c != OK},
+        }
+    return counts
+
+
+def merge_counts(total: dict, more: dict) -> dict:
+    """``total`` plus ``more`` (both from :func:`count_outcomes`), platform by platform."""
+    out = {p: dict(c, drop_reasons=dict(c["drop_reasons"])) for p, c in total.items()}
+    for p, c in more.items():
+        if p not in out:
+            out[p] = dict(c, drop_reasons=dict(c["drop_reasons"]))
+            continue
+        for k, v in c.items():
+            if k == "drop_reasons":
+                for reason, n in v.items():
+                    out[p]["drop_reasons"][reason] = out[p]["drop_reasons"].get(reason, 0) + n
+            else:
+                out[p][k] += v
+    return out
+
+
+def summary_rows(counts: dict) -> list[dict]:
+    """Per platform: robots, IK success, planner use, valid and dropped trajectories, reasons of the drops."""
+    return [{"platform": p, "robots": c["robots"], "ik_success": c["ik_ok"] / c["pairs"], "straight": c["straight"],
+             "rrt": c["rrt"], "valid": c["valid"], "dropped": c["dropped"], "drop_reasons": c["drop_reasons"]}
+            for p, c in counts.items()]
+
+
 def summarize(ds: Dataset) -> list[dict]:
     """Per platform: robots, IK success, planner use, valid and dropped trajectories, reasons of the drops."""
-    rows = []
-    platforms = [r.platform for r in ds.robots]
-    for p in dict.fromkeys(platforms):
-        sel = np.array([q == p for q in platforms])
-        reason, planner = ds.reason[sel], ds.planner[sel]
-        drops = {REASONS[c]: int((reason == c).sum()) for c in np.unique(reason) if c != OK}
-        rows.append({
-            "platform": p,
-            "robots": int(sel.sum()),
-            "ik_success": float((ds.ik_error[sel] <= 1e-3).mean()),
-            "straight": int(((planner == 0) & (reason == OK)).sum()),
-            "rrt": int(((planner == 1) & (reason == OK)).sum()),
-            "valid": int(ds.valid[sel].sum()),
-            "dropped": int((~ds.valid[sel]).sum()),
-            "drop_reasons": drops,
-        })
-    return rows
+    return summary_rows(count_outcomes([r.platform for r in ds.robots], ds.valid, ds.reason, ds.planner,
+                                       ds.ik_error))

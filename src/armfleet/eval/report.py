@@ -9,9 +9,10 @@ import numpy as np
 
 from armfleet.io import atomic_write_bytes, atomic_write_text
 
-ORDER = ("ours", "blr", "maml", "versa", "avi", "no_adapt", "oracle")
+ORDER = ("ours", "blr", "maml", "versa", "avi", "no_adapt", "oracle", "calibrated_ik")
 COLORS = {"ours": "tab:green", "blr": "tab:olive", "maml": "tab:blue", "versa": "tab:orange", "avi": "tab:purple",
-          "no_adapt": "tab:gray", "oracle": "black"}
+          "no_adapt": "tab:gray", "oracle": "black",
+          "calibrated_ik": "tab:brown"}
 PLATFORM_COLORS = {"yumi": "tab:blue", "gen3": "tab:green", "panda": "tab:orange", "baxter": "tab:purple"}
 TITLES = {"a": "(a) train and test within each platform", "b": "(b) train on all platforms",
           "c": "(c) leave one platform out", "d10": "(d) as (c), 10 robots of it added",
@@ -148,13 +149,16 @@ def write_report(out: Path, results: dict, raw: dict) -> None:
            "robot (float64 FK at the last command), averaged over held-out goals. Test robots: Y = ABB YuMi, "
            "K = Kinova Gen3, F = Franka Panda, B = Baxter; the number is the novel robot of that platform (link "
            "lengths never seen in training). Per robot: the mean over the sampled policies and, in brackets, the 95% "
-           "interval over those samples. The interval is over the 20 policies sampled from one training: it shows "
-           "the model's own spread, not how much another training seed would change the number. MAML, "
-           "no-adaptation and the oracle give one solution (no interval). The lowest mean of the meta-learners is "
-           "in bold.", "",
+           "interval over those samples. The interval is over the 20 policies sampled from a training (pooled over "
+           f"the {cfg.get('seeds', 1)} training seed(s)): it shows the model's own spread; the spread across "
+           "training seeds is the 'per seed' column where there are several (`--seeds N`). MAML, "
+           "no-adaptation, the oracle and calibrated IK give one solution (no interval). The lowest mean of the "
+           "meta-learners is in bold.", "",
            "No adaptation drives every robot with the reference robot's own decoder (the nominal YuMi's), so it is "
            "close to right on YuMi variants and far off on the other platforms; the oracle is a decoder fitted to "
-           "all of the test robot's trajectories.", "",
+           "all of the test robot's trajectories; calibrated_ik is not a learned policy but the engineer's "
+           "reference: the platform's nominal URDF with its 8 link scales fitted by least squares to the end "
+           "positions of the same 5 demonstrations, then IK on it to each goal, executed on the test robot.", "",
            f"Reference sub-policy (EM) error on the reference robot: {results['policy_reference_error_cm']:.3f} cm. "
            "Each training trajectory is labelled with the action latent of the reference trajectory whose end point "
            f"is nearest (Sec. IV-D); those end points were on average {1000 * results['match_distance_m']['mean']:.1f}"
@@ -162,13 +166,20 @@ def write_report(out: Path, results: dict, raw: dict) -> None:
     for scenario, result in results["scenarios"].items():
         methods = [m for m in ORDER if m in result["methods"]]
         robots = list(result["methods"][methods[0]]["per_robot"])
-        learned = [m for m in methods if m not in ("no_adapt", "oracle")]
+        learned = [m for m in methods if m not in ("no_adapt", "oracle", "calibrated_ik")]
         best = min(learned, key=lambda m: result["methods"][m]["mean_cm"]) if learned else None
-        md += [f"## {TITLES[scenario]}", "", "| method | mean | " + " | ".join(robots) + " |",
-               "|---|---|" + "---|" * len(robots)]
+        seeds = cfg.get("seeds", 1)
+        seed_col = seeds > 1
+        md += [f"## {TITLES[scenario]}", "", "| method | mean | " + ("per seed [95% across seeds] | " if seed_col
+                                                                    else "") + " | ".join(robots) + " |",
+               "|---|---|" + ("---|" if seed_col else "") + "---|" * len(robots)]
         for m in methods:
             pr = result["methods"][m]["per_robot"]
             cells = [_cell(pr[r]["mean_cm"], pr[r]["ci95_cm"]) for r in robots]
+            if seed_col:
+                sd = result["methods"][m].get("seeds")
+                cells.insert(0, (" / ".join(f"{v:.2f}" for v in sd["mean_cm"]) +
+                                 f" [{sd['ci95_cm'][0]:.2f}, {sd['ci95_cm'][1]:.2f}]") if sd else "(no training)")
             mean = f"{result['methods'][m]['mean_cm']:.2f}"
             md.append(f"| {m} | {f'**{mean}**' if m == best else mean} | " + " | ".join(cells) + " |")
         md += [""] + verdicts(result) + [""]

@@ -5,12 +5,19 @@ Layout of the run directory::
     data/                    the fleet dataset                      (unit: data)
     vae/, policy/            reference VAE and EM sub-policy        (units: vae, policy)
     units/baselines/         no-adaptation and oracle per test robot
-    units/<scenario>/<method>/   one vmapped training of all splits of the scenario, and its evaluation
+    units/<scenario>/<method>/seed-<k>/   one vmapped training of all splits of the scenario with training
+                             seed k, and its evaluation
+    models/b-<method>/       the scenario (b) model of each method (training seed 0), as ``adapt`` reads it
     results.json, report.md, figures/
 
 A unit is done when its ``eval.json`` (or checkpoint) exists; every file is written atomically, so an
 interrupted run resumes where it stopped and redoes nothing that finished. Each unit is a pure function of the
-config, its inputs and the seed.
+config, its inputs and the seed, so the units of the grid (baselines, scenario x method x training seed) run on
+any executor (``armfleet.executors``: this process, or Ray tasks) with the same results.
+
+Training seeds: the dataset, the VAE and the sub-policy come from ``seed``; training seed k (0 to ``seeds - 1``)
+changes the meta-learners' initialisation and step keys, the 5 demonstrations drawn per test robot and the
+sampling of the policies. Seed 0 uses the run's own keys.
 """
 
 from __future__ import annotations
@@ -18,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import shutil
+import uuid
 from pathlib import Path
 
 import jax
@@ -25,8 +33,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from armfleet.checkpoint import load_checkpoint, read_config, save_checkpoint
-from armfleet.data import GenerateConfig, TargetConfig, generate, load_dataset, sample_targets, to_jsonable
+from armfleet.data import GenerateConfig, TargetConfig, load_dataset, sample_targets, to_jsonable
+from armfleet.data.shards import write_dataset
 from armfleet.errors import ConfigError
+from armfleet.executors import Executor, LocalExecutor
 from armfleet.eval.metrics import mean_ci95, predict_many, reaching_errors
 from armfleet.eval.scenarios import SCENARIOS, labels, splits, stack_train_ids
 from armfleet.provenance import code_commit
@@ -39,11 +49,15 @@ from armfleet.policy.adapted import save_model
 from armfleet.policy.reference import train_reference_policy
 from armfleet.policy.reference import load_policy, load_vae, reference_data, save_policy, save_vae
 from armfleet.policy.subpolicy import features, policy_mean
-from armfleet.robots.ik import robot_id
+from armfleet.robots.calibrate import calibrate_scales
+from armfleet.robots.ik import robot_id, solve_ik
+from armfleet.robots.platforms import load
 
 
 #: the output kind of a run directory (armfleet.io)
 RUN_KIND = "reproduce-run"
+#: named stream of the training seeds: seed k > 0 uses fold_in(run key, SEED_STREAM + k)
+SEED_STREAM = 1000
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,6 +78,7 @@ class ReproduceConfig:
     oracle_steps: int = 3000
     reference_targets: int = 1000
     seed: int = 0
+    seeds: int = 1
 
     def __post_init__(self):
         for m in self.methods:
@@ -76,6 +91,8 @@ class ReproduceConfig:
             raise ConfigError("the meta-learners' encoder takes exactly 5 demonstrations (shots = 5)")
         if self.oracle_steps < 1:
             raise ConfigError(f"--oracle-steps {self.oracle_steps} must be at least 1")
+        if isinstance(self.seeds, bool) or not isinstance(self.seeds, int) or self.seeds < 1:
+            raise ConfigError(f"--seeds {self.seeds} must be at least 1 training seed")
         if self.n_test < 1:
             raise ConfigError(f"--n-test {self.n_test} must be at least 1 novel robot per platform")
         extra = max([int(s[1:]) for s in self.scenarios if s.startswith("d")] + [1])
@@ -108,12 +125,17 @@ PRESETS = {
 class Run:
     """The state of one run directory; each ``unit_*`` method is idempotent."""
 
-    def __init__(self, out: Path, cfg: ReproduceConfig, progress=None, log=None, overwrite: bool = False):
+    def __init__(self, out: Path, cfg: ReproduceConfig, progress=None, log=None, overwrite: bool = False,
+                 attach: bool = False, executor: Executor | None = None):
+        """``attach``: open a run directory that a driver process owns (a worker's view: nothing is claimed)."""
         self.out, self.cfg = Path(out), cfg
         self.progress = progress or (lambda *a: None)
         self.log = log or (lambda msg: None)
         self.key = jax.random.PRNGKey(cfg.seed)
+        self.executor = executor or LocalExecutor()
         self.commit = code_commit()
+        if attach:
+            return
         stored = self.out / "config.json"
         mine = to_jsonable(cfg)
         if is_resumable(self.out, RUN_KIND) and not overwrite:  # a run directory of this config resumes
@@ -129,8 +151,8 @@ class Run:
         path = self.out / "data"
         if not (path / "manifest.json").exists():
             self.log("generating the dataset")
-            generate(dataclasses.replace(self.cfg.data, seed=self.cfg.seed), progress=self.progress).save(
-                path, overwrite=True)
+            write_dataset(dataclasses.replace(self.cfg.data, seed=self.cfg.seed), path, executor=self.executor,
+                          progress=lambda stage, done, total: self.progress("data", done, total, "dataset robots"))
         else:
             self.log("dataset: done, skipped")
         self.ds = load_dataset(path)
@@ -165,11 +187,19 @@ class Run:
         t = self.cfg.data.targets
         return np.asarray(t.center), np.asarray(t.half_extents)
 
-    def support(self, r: int) -> Support:
-        """The 5 demonstrations of test robot r: valid trajectories drawn with the robot's own key."""
+    def seed_key(self, seed: int) -> jax.Array:
+        """The key of training seed ``seed``: the run's own for seed 0, a stream of its own for each other."""
+        return self.key if seed == 0 else jax.random.fold_in(self.key, SEED_STREAM + seed)
+
+    def support_indices(self, r: int, seed: int = 0) -> np.ndarray:
+        """Which of test robot r's trajectories are its 5 demonstrations: valid ones, drawn with its own key."""
         valid = np.flatnonzero(self.ds.valid[r])
-        k = jax.random.fold_in(jax.random.fold_in(self.key, 13), robot_id(self.ds.robots[r]))
-        pick = np.asarray(jax.random.choice(k, valid, (self.cfg.shots,), replace=False))
+        k = jax.random.fold_in(jax.random.fold_in(self.seed_key(seed), 13), robot_id(self.ds.robots[r]))
+        return np.asarray(jax.random.choice(k, valid, (self.cfg.shots,), replace=False))
+
+    def support(self, r: int, seed: int = 0) -> Support:
+        """The 5 demonstrations of test robot r (:meth:`support_indices`) as the meta-learners take them."""
+        pick = self.support_indices(r, seed)
         return Support(jnp.asarray(self.data.alpha[r, pick], jnp.float32),
                        jnp.asarray(self.data.tau[r, pick], jnp.float32))
 
@@ -195,23 +225,45 @@ class Run:
         atomic_write_text(path, json.dumps(result) + "\n", overwrite=True)
         return result
 
+    def unit_calibrated_ik(self):
+        """The engineer's reference: the platform's nominal description with its 8 link scales fitted by least
+        squares to the end positions of the same 5 demonstrations (``calibrate_scales``), then IK to each held-out
+        goal on the calibrated description, executed (clipped to the limits) on the true robot."""
+        path = self.out / "units" / "calibrated_ik" / "eval.json"
+        if path.exists():
+            self.log("calibrated IK: done, skipped")
+            return read_json(path, what="unit result")
+        self.log("calibrated IK reference")
+        result = {"calibrated_ik": {}}
+        for r, label in self.labels.items():
+            robot = self.ds.robots[r]
+            pick = self.support_indices(r)
+            cal = calibrate_scales(load(robot.platform), self.ds.trajectories[r, pick, -1],
+                                   self.ds.end_positions[r, pick])
+            q, _ = solve_ik([cal.robot], self.goals, key=jax.random.fold_in(self.key, 40), cfg=self.cfg.data.ik)
+            reached = robot.fk(np.clip(q[0], robot.lower, robot.upper))
+            result["calibrated_ik"][label] = [float(100 * np.linalg.norm(reached - self.goals, axis=-1).mean())]
+        atomic_write_text(path, json.dumps(result) + "\n", overwrite=True)
+        return result
+
     # ------------------------------------------------------------ meta-learners
-    def unit_method(self, scenario: str, method: str):
-        unit = self.out / "units" / scenario / method
+    def unit_method(self, scenario: str, method: str, seed: int = 0):
+        unit = self.out / "units" / scenario / method / f"seed-{seed}"
+        key = self.seed_key(seed)
         if (unit / "eval.json").exists():
-            self.log(f"{scenario}/{method}: done, skipped")
+            self.log(f"{scenario}/{method}/seed-{seed}: done, skipped")
             return read_json(unit / "eval.json", what="unit result")
         split_list = splits(self.ds.robots, scenario, self.cfg.n_test)
         ids = stack_train_ids(split_list)
         mcfg = MethodConfig(method=method)
         ck = unit / "model"
-        keys = jax.vmap(lambda s: jax.random.fold_in(jax.random.fold_in(self.key, 20), s))(jnp.arange(len(ids)))
+        keys = jax.vmap(lambda s: jax.random.fold_in(jax.random.fold_in(key, 20), s))(jnp.arange(len(ids)))
         template = jax.vmap(lambda k: init(k, mcfg))(keys)
         if (ck / "config.json").exists() and read_config(ck, kind="meta-runs").get("epochs") == self.cfg.train.epochs:
             params = jax.tree_util.tree_map(jnp.asarray, load_checkpoint(ck, template, kind="meta-runs"))
             curve = [json.loads(line) for line in (ck / "metrics.jsonl").read_text().splitlines()]
         else:
-            self.log(f"{scenario}/{method}: training {len(ids)} run(s) on {ids.shape[1]} robots each")
+            self.log(f"{scenario}/{method}/seed-{seed}: training {len(ids)} run(s) on {ids.shape[1]} robots each")
             curve = []
             resume = Resume(unit / "resume", fingerprint={"method": to_jsonable(mcfg),
                                                           "train": to_jsonable(self.cfg.train),
@@ -227,8 +279,8 @@ class Run:
         for s, split in enumerate(split_list):
             p = jax.tree_util.tree_map(lambda a: a[s], params)
             for r in split.test:
-                sup = self.support(r)
-                k = jax.random.fold_in(jax.random.fold_in(self.key, 30), robot_id(self.ds.robots[r]))
+                sup = self.support(r, seed)
+                k = jax.random.fold_in(jax.random.fold_in(key, 30), robot_id(self.ds.robots[r]))
                 n = 1 if REGISTRY[method].single_solution else self.cfg.samples
                 states, losses = adapt_samples(p, sup, k, mcfg, n)
                 traj = predict_many(p, states, self.goal_alpha, mcfg)
@@ -237,7 +289,7 @@ class Run:
                     "best_support_cm": self._errors_cm(r, traj[int(np.argmin(np.asarray(losses)))][None])[0],
                 }
             if REGISTRY[method].task_latent:
-                result["latents"][split.name] = self._latents(p, split)
+                result["latents"][split.name] = self._latents(p, split, seed)
         atomic_write_text(unit / "eval.json", json.dumps(result) + "\n", overwrite=True)
         return result
 
@@ -248,7 +300,7 @@ class Run:
         if (path / "config.json").exists():
             return path
         mcfg = MethodConfig(method=method)
-        ck = self.out / "units" / "b" / method / "model"
+        ck = self.out / "units" / "b" / method / "seed-0" / "model"
         template = jax.vmap(lambda k: init(k, mcfg))(jax.random.split(jax.random.PRNGKey(0), 1))
         params = jax.tree_util.tree_map(lambda a: a[0], load_checkpoint(ck, template, kind="meta-runs"))
         split = splits(self.ds.robots, "b", self.cfg.n_test)[0]
@@ -264,10 +316,10 @@ class Run:
                           targets={"center": list(t.center), "half_extents": list(t.half_extents)},
                           train_latents=latents, about=about, overwrite=True)
 
-    def _latents(self, params, split):
+    def _latents(self, params, split, seed: int):
         """Means of z for every training robot and every test robot of the split (Fig. 7)."""
         def z(r):
-            return np.asarray(encode_task(params, self.support(r))[0]).tolist()
+            return np.asarray(encode_task(params, self.support(r, seed))[0]).tolist()
 
         return {"train": [z(r) for r in split.train], "train_platforms": [self.ds.robots[r].platform
                                                                           for r in split.train],
@@ -275,18 +327,32 @@ class Run:
                                                                        for r in split.test]}
 
 
+#: the rows that are not meta-learners: no adaptation, the oracle decoder, the calibrated description + IK
+REFERENCES = ("no_adapt", "oracle", "calibrated_ik")
+
+
 def summarize_scenario(unit_results: dict, baselines: dict, test_labels: list[str]) -> dict:
-    """{"methods": {method: {"mean_cm", "per_robot": {label: {"mean_cm", "ci95_cm"}}}}} for one scenario."""
+    """{"methods": {method: {"mean_cm", "per_robot": {label: {"mean_cm", "ci95_cm"}}, "seeds"}}} for one scenario.
+
+    ``unit_results[method]`` is the list of the method's unit results, one per training seed. Per robot: the mean
+    and 95% interval over the sampled policies of every seed pooled; ``mean_cm`` the mean over robots and seeds;
+    ``seeds``: each seed's mean over robots and the 95% t-interval across seeds (with 2 or more seeds).
+    """
     methods = {}
-    for method, res in unit_results.items():
+    for method, per_seed in unit_results.items():
         per_robot = {}
         for label in test_labels:
-            m, lo, hi = mean_ci95(res["per_robot"][label]["per_policy_cm"])
+            pooled = [v for res in per_seed for v in res["per_robot"][label]["per_policy_cm"]]
+            m, lo, hi = mean_ci95(pooled)
             per_robot[label] = {"mean_cm": m, "ci95_cm": [lo, hi],
-                                "best_support_cm": res["per_robot"][label]["best_support_cm"]}
-        methods[method] = {"mean_cm": float(np.mean([v["mean_cm"] for v in per_robot.values()])),
-                           "per_robot": per_robot}
-    for name in ("no_adapt", "oracle"):
+                                "best_support_cm": float(np.mean([res["per_robot"][label]["best_support_cm"]
+                                                                  for res in per_seed]))}
+        seed_means = [float(np.mean([np.mean(res["per_robot"][label]["per_policy_cm"]) for label in test_labels]))
+                      for res in per_seed]
+        m, lo, hi = mean_ci95(seed_means)
+        methods[method] = {"mean_cm": float(np.mean(seed_means)), "per_robot": per_robot,
+                           "seeds": {"mean_cm": seed_means, "ci95_cm": [lo, hi]}}
+    for name in REFERENCES:
         per_robot = {}
         for label in test_labels:
             m, lo, hi = mean_ci95(baselines[name][label])
@@ -296,19 +362,44 @@ def summarize_scenario(unit_results: dict, baselines: dict, test_labels: list[st
     return {"methods": methods}
 
 
+#: runs attached in this process, by (directory, config, token of the reproduce call): a worker opens a run once
+#: for all the units of one call, and the local executor finds the driver's own run here
+_ATTACHED: dict[tuple[str, ReproduceConfig, str], Run] = {}
+
+
+def run_unit(out: str, cfg: ReproduceConfig, token: str, unit: tuple) -> dict:
+    """Work unit of the grid: ``("baselines",)``, ``("calibrated_ik",)`` or ``(scenario, method, seed)`` of the run
+    at ``out``, whose data, VAE and sub-policy are done; ``token`` names the reproduce call (a later call on the
+    same directory, after ``--overwrite``, must not reuse a worker's copy of the old run). Writes the unit's files
+    and returns its result."""
+    run = _ATTACHED.get((str(out), cfg, token))
+    if run is None:
+        run = Run(Path(out), cfg, attach=True)
+        run.unit_data()
+        run.unit_reference()
+        _ATTACHED.clear()  # one run per worker at a time
+        _ATTACHED[(str(out), cfg, token)] = run
+    shared = {"baselines": Run.unit_baselines, "calibrated_ik": Run.unit_calibrated_ik}
+    return shared[unit[0]](run) if len(unit) == 1 else run.unit_method(*unit)
+
+
 def reproduce(out: Path, cfg: ReproduceConfig, *, preset: str, progress=None, log=None,
-              overwrite: bool = False, command: str | None = None) -> dict:
+              overwrite: bool = False, command: str | None = None, executor: Executor | None = None) -> dict:
     """Run (or resume) every unit and write results.json, report.md and the figures. ``out`` is new, a run
-    directory to resume (of the same config; another config only with ``overwrite``), or refused (armfleet.io)."""
+    directory to resume (of the same config; another config only with ``overwrite``), or refused (armfleet.io).
+    ``executor`` runs the dataset's shards and the grid's units (default: this process)."""
     with output_lock(out):
-        return _reproduce(Run(out, cfg, progress=progress, log=log, overwrite=overwrite), cfg, preset, command)
+        run = Run(out, cfg, progress=progress, log=log, overwrite=overwrite, executor=executor)
+        return _reproduce(run, cfg, preset, command)
 
 
 def _reproduce(run: Run, cfg: ReproduceConfig, preset: str, command: str | None) -> dict:
     from armfleet.eval.report import write_report
 
     out = run.out
-    total = 3 + len(cfg.scenarios) * len(cfg.methods)
+    grid = [("baselines",), ("calibrated_ik",)] + [(s, m, k) for s in cfg.scenarios for m in cfg.methods
+                                                   for k in range(cfg.seeds)]
+    total = 2 + len(grid)
     done = 0
 
     def tick(name):
@@ -320,18 +411,26 @@ def _reproduce(run: Run, cfg: ReproduceConfig, preset: str, command: str | None)
     tick("data")
     run.unit_reference()
     tick("reference")
-    baselines = run.unit_baselines()
-    tick("baselines")
+    token = uuid.uuid4().hex
+    _ATTACHED[(str(out), cfg, token)] = run
+    found = {}
+    try:
+        for i, result in run.executor.map(run_unit, [(str(out), cfg, token, u) for u in grid],
+                                          describe=lambda i: "/".join(map(str, grid[i]))):
+            found[grid[i]] = result
+            tick("/".join(map(str, grid[i])))
+    finally:
+        _ATTACHED.pop((str(out), cfg, token), None)
+    baselines = {**found[("baselines",)], **found[("calibrated_ik",)]}
     scenarios, raw = {}, {}
     for scenario in cfg.scenarios:
-        raw[scenario] = {}
-        for method in cfg.methods:
-            raw[scenario][method] = run.unit_method(scenario, method)
-            if scenario == "b":
+        per_method = {m: [found[(scenario, m, k)] for k in range(cfg.seeds)] for m in cfg.methods}
+        raw[scenario] = {m: results[0] for m, results in per_method.items()}
+        if scenario == "b":
+            for method in cfg.methods:
                 run.unit_export(method, raw[scenario][method])
-            tick(f"{scenario}/{method}")
         test_labels = [run.labels[r] for s in splits(run.ds.robots, scenario, cfg.n_test) for r in s.test]
-        scenarios[scenario] = summarize_scenario(raw[scenario], baselines, test_labels)
+        scenarios[scenario] = summarize_scenario(per_method, baselines, test_labels)
     results = {"preset": preset, "commit": run.commit, "command": command, "config": to_jsonable(cfg),
                "scenarios": scenarios,
                "policy_reference_error_cm": float(100 * reaching_errors(

@@ -41,17 +41,33 @@ class IKConfig:
             raise ConfigError(f"invalid IK config {self}: iterations >= 1, restarts >= 0, positive tolerances")
 
 
+def solve_spd3(a, v):
+    """x = A^-1 v for symmetric positive-definite A (..., 3, 3) and v (..., 3), by cofactors.
+
+    Closed form, so a batch of them is elementwise arithmetic (a batched LU under ``vmap`` is several times slower
+    on the CPU). For A = J J^T + lambda^2 I, det A >= lambda^6 > 0.
+    """
+    a00, a01, a02, a11, a12, a22 = a[..., 0, 0], a[..., 0, 1], a[..., 0, 2], a[..., 1, 1], a[..., 1, 2], a[..., 2, 2]
+    c00, c01, c02 = a11 * a22 - a12 * a12, a02 * a12 - a01 * a22, a01 * a12 - a02 * a11
+    c11, c12, c22 = a00 * a22 - a02 * a02, a01 * a02 - a00 * a12, a00 * a11 - a01 * a01
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    return jnp.stack([c00 * x + c01 * y + c02 * z, c01 * x + c11 * y + c12 * z, c02 * x + c12 * y + c22 * z],
+                     axis=-1) / det[..., None]
+
+
 def _ik_one(params: KinParams, target, q0, home, lower, upper, cfg: IKConfig):
+    """One target: the iteration of the module docstring, with J+ e = J^T A^-1 e (A = J J^T + lambda^2 I) and
+    (I - J+ J) v = v - J^T A^-1 (J v) (the same maths in fewer operations)."""
     eye3 = jnp.eye(3, dtype=q0.dtype)
-    eye7 = jnp.eye(7, dtype=q0.dtype)
 
     def body(i, q):
         frames = chain_frames(params, q, jnp)
         err = target - frames.points[-1]
-        jac = jacobian_from_frames(frames, jnp)
-        jpinv = jac.T @ jnp.linalg.solve(jac @ jac.T + cfg.damping**2 * eye3, eye3)
+        jac = jacobian_from_frames(frames, jnp)  # (3, 7)
         gain = cfg.null_gain * jnp.maximum(0.0, 1.0 - i / (0.7 * cfg.iterations))
-        dq = jpinv @ err + (eye7 - jpinv @ jac) @ (gain * (home - q))
+        pull = gain * (home - q)
+        dq = jac.T @ solve_spd3(jac @ jac.T + cfg.damping**2 * eye3, err - jac @ pull) + pull
         norm = jnp.linalg.norm(dq)
         dq = dq * jnp.minimum(1.0, cfg.max_step / (norm + 1e-12))
         return jnp.clip(q + dq, lower, upper)
@@ -77,23 +93,27 @@ def stack_params(robots) -> KinParams:
     return KinParams(*(np.stack(field) for field in zip(*parts)))
 
 
-def _bucket(n: int) -> int:
-    """Pad batch sizes to powers of two (at least 64) so a handful of shapes are ever compiled."""
-    return max(64, 1 << (n - 1).bit_length())
+#: pairs per jitted call. Fixed, so every solve runs in a program of one shape: XLA's results can depend on the
+#: batch shape in the last bits, and with one shape a robot's solutions do not depend on how many robots or
+#: targets are solved with it (a sharded dataset equals an unsharded one bit for bit)
+IK_CHUNK = 1024
 
 
 def _solve_pairs(robots, params, limits, robot_idx, targets, q0, cfg):
     """IK for the pairs (robot_idx[b], targets[b]) from q0[b]; float64 error from ``Robot.fk``.
     limits: (home, lower, upper), each (R, 7)."""
     n = len(robot_idx)
-    size = _bucket(n)
-    pad = np.concatenate([np.arange(n), np.zeros(size - n, dtype=np.int64)])
-    ri = robot_idx[pad]
-    home, lower, upper = (a.astype(np.float32)[ri] for a in limits)
-    gathered = KinParams(*(jnp.asarray(f[ri]) for f in params))
-    q, _ = _ik_batch(gathered, jnp.asarray(targets[pad], jnp.float32), jnp.asarray(q0[pad], jnp.float32),
-                     home, lower, upper, cfg)
-    q = np.asarray(q, dtype=np.float64)[:n]
+    q = np.empty((n, 7))
+    for start in range(0, n, IK_CHUNK):
+        take = np.arange(start, start + IK_CHUNK)
+        take[take >= n] = start  # pad the last chunk with its first pair
+        ri = robot_idx[take]
+        home, lower, upper = (a.astype(np.float32)[ri] for a in limits)
+        gathered = KinParams(*(jnp.asarray(f[ri]) for f in params))
+        out, _ = _ik_batch(gathered, jnp.asarray(targets[take], jnp.float32), jnp.asarray(q0[take], jnp.float32),
+                           home, lower, upper, cfg)
+        keep = min(IK_CHUNK, n - start)
+        q[start:start + keep] = np.asarray(out, dtype=np.float64)[:keep]
     err = np.empty(n)
     for r in np.unique(robot_idx):
         sel = robot_idx == r

@@ -91,12 +91,14 @@ def scaled(robot: Robot, factors, *, name: str) -> Robot:
 
 
 def make_fleet(platforms=PLATFORMS, per_platform: int = 100, seed: int = 0, *,
-               scale_range: tuple[float, float] = (0.8, 1.2)) -> list[Robot]:
+               scale_range: tuple[float, float] = (0.8, 1.2), indices=None) -> list[Robot]:
     """``per_platform`` variants of each platform, each link factor uniform in ``scale_range``.
 
     Robot ``k`` of platform ``p`` is named ``f"{p}_{k:03d}"``; its factors come from
     ``fold_in(fold_in(PRNGKey(seed), platform index), k)``, so a robot does not depend on which other platforms
     or how many variants are asked for. Variant 0 is a random variant too (not the nominal robot).
+    ``indices`` (optional): only the robots at these positions of the fleet (a shard), each the same robot as in
+    the whole fleet.
     """
     if isinstance(platforms, str):
         platforms = tuple(p for p in platforms.split(",") if p)
@@ -106,11 +108,14 @@ def make_fleet(platforms=PLATFORMS, per_platform: int = 100, seed: int = 0, *,
     if per_platform < 1:
         raise ConfigError(f"per_platform must be at least 1, got {per_platform}")
     root = jax.random.PRNGKey(seed)
-    fleet = []
-    for p in platforms:
-        nominal = load(check_platform(p))
+    wanted = range(len(platforms) * per_platform) if indices is None else [int(i) for i in indices]
+    fleet, nominals = [], {}
+    for i in wanted:
+        p, k = platforms[i // per_platform], i % per_platform
+        if p not in nominals:
+            nominals[p] = load(check_platform(p))
+        nominal = nominals[p]
         pkey = jax.random.fold_in(root, PLATFORMS.index(p))
-        for k in range(per_platform):
-            u = np.asarray(jax.random.uniform(jax.random.fold_in(pkey, k), (8,), minval=lo, maxval=hi))
-            fleet.append(scaled(nominal, u.astype(np.float64), name=f"{p}_{k:03d}"))
+        u = np.asarray(jax.random.uniform(jax.random.fold_in(pkey, k), (8,), minval=lo, maxval=hi))
+        fleet.append(scaled(nominal, u.astype(np.float64), name=f"{p}_{k:03d}"))
     return fleet

@@ -1,0 +1,76 @@
+"""The executor seam: one protocol, a local implementation, and the factory that picks one."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any, Protocol
+
+from armfleet.errors import ConfigError, ExecutorError
+
+EXECUTORS = ("local", "ray")
+
+
+@dataclasses.dataclass(frozen=True)
+class ExecutorConfig:
+    """Which executor runs the work units.
+
+    name: ``local`` (this process, one unit after another) or ``ray``; address: an existing Ray cluster
+    (``auto`` or ``HOST:PORT``; None starts a local one); workers: CPUs of a local Ray cluster (None: all);
+    retries: how often Ray reruns a unit whose worker died (a unit that raises is not rerun: it is reported).
+    """
+
+    name: str = "local"
+    address: str | None = None
+    workers: int | None = None
+    retries: int = 2
+
+    def __post_init__(self):
+        if self.name not in EXECUTORS:
+            raise ConfigError(f"--executor {self.name!r} is not one of {', '.join(EXECUTORS)}")
+        if self.workers is not None and (isinstance(self.workers, bool) or self.workers < 1):
+            raise ConfigError(f"--workers {self.workers} must be at least 1")
+        if self.retries < 0:
+            raise ConfigError(f"retries {self.retries} must be at least 0")
+        if self.address is not None and self.name != "ray":
+            raise ConfigError(f"--address {self.address!r} needs --executor ray")
+
+
+class Executor(Protocol):
+    name: str
+
+    def map(self, fn: Callable[..., Any], args: Sequence[tuple], *,
+            describe: Callable[[int], str] = str) -> Iterator[tuple[int, Any]]:
+        """Run ``fn(*args[i])`` for every i; yield ``(i, result)`` as units finish. A unit that fails raises
+        :class:`ExecutorError` naming ``describe(i)`` once the units already running have finished."""
+        ...
+
+
+class LocalExecutor:
+    """Every unit in this process, in order."""
+
+    name = "local"
+
+    def map(self, fn, args, *, describe=str):
+        for i, a in enumerate(args):
+            try:
+                result = fn(*a)
+            except ExecutorError:
+                raise
+            except Exception as exc:
+                from armfleet.errors import ArmfleetError
+
+                if isinstance(exc, ArmfleetError):
+                    raise
+                raise ExecutorError(f"work unit {describe(i)} failed: {type(exc).__name__}: {exc}") from exc
+            yield i, result
+
+
+def make_executor(cfg: ExecutorConfig = ExecutorConfig()) -> Executor:
+    """The executor of ``cfg``. For Ray this connects to (or starts) the cluster at once, before this process
+    runs any JAX computation."""
+    if cfg.name == "local":
+        return LocalExecutor()
+    from armfleet.executors.ray import RayExecutor
+
+    return RayExecutor(cfg)

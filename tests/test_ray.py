@@ -1,0 +1,136 @@
+"""Scale-out on a local Ray cluster (one per test session, 2 CPUs): the same data and results as the local
+executor, failures reported or retried and never lost, and reruns that resume."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import sigkill_when
+
+ray = pytest.importorskip("ray")
+
+from armfleet.data import GenerateConfig, TargetConfig, generate, load_dataset  # noqa: E402
+from armfleet.data.dataset import ARRAYS  # noqa: E402
+from armfleet.data.shards import shard_name, write_dataset  # noqa: E402
+from armfleet.errors import ExecutorError  # noqa: E402
+from armfleet.eval import PRESETS  # noqa: E402
+from armfleet.eval.reproduce import reproduce  # noqa: E402
+from armfleet.executors import ExecutorConfig, LocalExecutor, make_executor  # noqa: E402
+from armfleet.models import VAEConfig  # noqa: E402
+from armfleet.policy import PolicyConfig  # noqa: E402
+
+ARMFLEET = str(Path(sys.executable).with_name("armfleet"))
+CFG = GenerateConfig(per_platform=6, targets=TargetConfig(count=12))
+
+
+@pytest.fixture(scope="session")
+def cluster():
+    executor = make_executor(ExecutorConfig(name="ray", workers=2))  # ray.init(num_cpus=2)
+    yield executor
+    ray.shutdown()
+
+
+def assert_same_dataset(a, b):
+    for name in ARRAYS:
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert [r.to_dict() for r in a.robots] == [r.to_dict() for r in b.robots]
+
+
+def test_sharded_generate_through_ray_equals_local_bit_for_bit(cluster, tmp_path):
+    in_memory = generate(CFG)
+    write_dataset(CFG, tmp_path / "local", shard_robots=8)
+    counts = write_dataset(CFG, tmp_path / "ray", executor=cluster, shard_robots=5)  # other shards, 2 workers
+    local, through_ray = load_dataset(tmp_path / "local"), load_dataset(tmp_path / "ray")
+    assert_same_dataset(local, in_memory)
+    assert_same_dataset(through_ray, in_memory)
+    assert sum(c["robots"] for c in counts.values()) == 24
+    assert sum(c["valid"] for c in counts.values()) == int(in_memory.valid.sum())
+    # a subset of robots, read from the shards that hold them only
+    part = load_dataset(tmp_path / "ray", robots=[17, "yumi_002", 3])
+    assert [r.name for r in part.robots] == ["panda_005", "yumi_002", "yumi_003"]
+    np.testing.assert_array_equal(part.trajectories, in_memory.trajectories[[17, 2, 3]])
+
+
+def test_a_unit_that_raises_is_reported_with_its_name_and_the_rest_is_kept(cluster):
+    def _fails_on_two(x):  # defined here, so Ray ships it by value (a test module is not importable on workers)
+        if x == 2:
+            raise ValueError("unit two is broken")
+        return x * 10
+
+    seen = {}
+    with pytest.raises(ExecutorError, match=r"unit item-2 failed: ValueError: unit two is broken.*rerun"):
+        for i, value in cluster.map(_fails_on_two, [(x,) for x in range(5)], describe=lambda i: f"item-{i}"):
+            seen[i] = value
+    assert seen == {0: 0, 1: 10, 3: 30, 4: 40}  # every other unit finished and was handed over
+    with pytest.raises(ExecutorError, match="unit item-2 failed"):
+        list(LocalExecutor().map(_fails_on_two, [(x,) for x in range(5)], describe=lambda i: f"item-{i}"))
+
+
+def test_a_killed_worker_is_retried_and_one_that_always_dies_is_reported(cluster, tmp_path):
+    flag = tmp_path / "died-once"
+
+    def dies_once(x, flag):
+        if x == 1 and not os.path.exists(flag):
+            open(flag, "w").close()
+            os._exit(1)  # the worker process dies (as under the OOM killer or kill -9)
+        return x + 100
+
+    assert dict(cluster.map(dies_once, [(x, str(flag)) for x in range(3)])) == {0: 100, 1: 101, 2: 102}
+    assert flag.exists()
+
+    def always_dies(x):
+        if x == 0:
+            os._exit(1)
+        return x
+
+    with pytest.raises(ExecutorError, match=r"unit 0 was lost \(its worker died 3 times"):
+        list(cluster.map(always_dies, [(0,), (1,)]))
+
+
+def test_interrupted_generate_failed_shard_reported_then_rerun_resumes(cluster, tmp_path):
+    out = tmp_path / "data"
+    args = [ARMFLEET, "generate", "--out", str(out), "--per-platform", "6", "--targets", "12", "--shard-robots", "4"]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    first = out / "shards" / f"{shard_name(0)}.npz"
+    assert sigkill_when(proc, first), "the first shard never appeared"
+    assert not (out / "manifest.json").exists()
+    with pytest.raises(Exception, match="unfinished"):
+        load_dataset(out)
+    stamp = first.stat().st_mtime_ns
+    (out / "shards" / f"{shard_name(8)}.npz").mkdir()  # this shard's unit cannot write its file
+    with pytest.raises(ExecutorError, match="robots 8-11 \\(shard\\) failed.*rerun the command to resume"):
+        write_dataset(CFG, out, executor=cluster, shard_robots=4)
+    assert (out / "shards" / f"{shard_name(12)}.npz").exists()  # the others were written
+    (out / "shards" / f"{shard_name(8)}.npz").rmdir()
+    write_dataset(CFG, out, executor=cluster, shard_robots=4)
+    assert first.stat().st_mtime_ns == stamp  # not recomputed
+    assert_same_dataset(load_dataset(out), generate(CFG))
+
+
+def test_tiny_reproduce_grid_through_ray_equals_local(cluster, tmp_path):
+    # the protocol at toy size, 2 training seeds: checks that the grid's units give the same results on Ray
+    quick = PRESETS["quick"]
+    cfg = quick.__class__(
+        data=GenerateConfig(per_platform=22, targets=TargetConfig(count=24)), vae=VAEConfig(steps=200),
+        policy=PolicyConfig(iterations=10), train=quick.train.__class__(epochs=2, meta_batch=8, learning_rate=1e-3),
+        methods=("ours", "maml"), scenarios=("b",), n_test=2, held_out_goals=20, oracle_steps=100,
+        reference_targets=100, seeds=2)
+    local = reproduce(tmp_path / "local", cfg, preset="quick")
+    shutil.copytree(tmp_path / "local", tmp_path / "ray")  # same data, VAE and sub-policy: only the grid reruns
+    for name in ("units", "models", "results.json", "report.md", "figures"):
+        target = tmp_path / "ray" / name
+        shutil.rmtree(target) if target.is_dir() else target.unlink()
+    marker = tmp_path / "ray" / "armfleet-output.json"
+    marker.write_text(json.dumps({**json.loads(marker.read_text()), "complete": False}))
+    through_ray = reproduce(tmp_path / "ray", cfg, preset="quick", executor=cluster)
+    for method in ("ours", "maml", "no_adapt", "oracle", "calibrated_ik"):
+        a = local["scenarios"]["b"]["methods"][method]
+        b = through_ray["scenarios"]["b"]["methods"][method]
+        assert b == a, method
+    assert len(local["scenarios"]["b"]["methods"]["ours"]["seeds"]["mean_cm"]) == 2
+    assert (tmp_path / "ray" / "models" / "b-ours" / "config.json").exists()
