@@ -9,8 +9,8 @@ from armfleet.checkpoint import load_checkpoint, save_checkpoint
 from armfleet.data import GenerateConfig, TargetConfig, generate
 from armfleet.errors import FileFormatError
 from armfleet.meta import METHODS, MethodConfig, Support, TrainConfig, adapt_samples, init, meta_train
-from armfleet.meta import best_sample, predict, task_loss, train_oracle
-from armfleet.models import N_PARAMS, init_decoder, train_vae, trajectory_loss
+from armfleet.meta import OracleConfig, best_sample, predict, task_loss, train_oracle
+from armfleet.models import N_PARAMS, decode, init_decoder, train_vae, trajectory_loss
 from armfleet.policy import PolicyConfig, train_em
 from armfleet.policy.reference import reference_data
 
@@ -83,7 +83,8 @@ def test_adapted_decoders_beat_unadapted_ones(tiny_fleet):
     train = np.r_[0:10, 12:22]
     test = np.r_[10:12, 22:24]
     cfg = MethodConfig(method="ours")
-    params = meta_train(cfg, TrainConfig(epochs=400, meta_batch=10, learning_rate=1e-3), data, train,
+    # end_weight 0: the paper's loss (Eq. 4), whose adaptation this test measures in trajectory space
+    params = meta_train(cfg, TrainConfig(epochs=400, meta_batch=10, learning_rate=1e-3, end_weight=0.0), data, train,
                         key=jax.random.PRNGKey(0))
     before, after, reference, oracles, chosen = [], [], [], [], []
     for r in test:
@@ -96,7 +97,8 @@ def test_adapted_decoders_beat_unadapted_ones(tiny_fleet):
         unadapted, _ = adapt_samples(params, sup, jax.random.PRNGKey(1), MethodConfig(method="avi"))
         before.append(float(jnp.mean(jax.vmap(lambda st: trajectory_loss(st, qa, qt))(unadapted))))
         reference.append(float(trajectory_loss(vae["decoder"], qa, qt)))
-        oracle = train_oracle(data.alpha[r], data.tau[r], data.valid[r], key=jax.random.PRNGKey(2), steps=1500)
+        oracle = train_oracle(data.alpha[r], data.tau[r], data.valid[r], key=jax.random.PRNGKey(2),
+                              cfg=OracleConfig(steps=1500, end_weight=0.0))
         oracles.append(float(trajectory_loss(oracle, qa, qt)))
         best = best_sample(states, losses)
         chosen.append(float(trajectory_loss(best, qa, qt)))
@@ -150,32 +152,31 @@ def test_checkpoint_roundtrip_and_errors(tmp_path):
 
 
 def test_blr_posterior_is_ridge_regression_toward_the_prior(x64):
-    """blr's closed form equals an independent solve of min ||H W - T||^2 / sigma^2 + lambda ||W - W0||^2
-    (the augmented least-squares system), and its gradients through the solve match finite differences."""
+    """blr's closed form equals an independent solve of min ||H W - T||^2 + rho ||W - W0||^2 (the augmented
+    least-squares system), and its gradients through the solve match finite differences."""
     from armfleet.meta import blr_posterior
     from armfleet.models.decoder import unflatten
 
     support = _support(jax.random.PRNGKey(11))
     phi = init_decoder(jax.random.PRNGKey(12)).astype(jnp.float64)
-    log_lam, log_noise = jnp.asarray(0.3), jnp.asarray(-2.0)
-    theta, precision = blr_posterior(phi, support, log_lam, log_noise)
+    log_ratio = jnp.asarray(0.3)
+    theta, gram = blr_posterior(phi, support, log_ratio)
     w1, b1, w2, b2 = (np.asarray(a) for a in unflatten(phi))
     h = np.concatenate([np.maximum(np.asarray(support.alpha) @ w1 + b1, 0), np.ones((5, 1))], axis=1)
-    lam, noise = np.exp(0.3), np.exp(-2.0)
+    rho = np.exp(0.3)
     w0 = np.concatenate([w2, b2[None]])
-    lhs = np.concatenate([h / np.sqrt(noise), np.sqrt(lam) * np.eye(9)])
-    rhs = np.concatenate([np.asarray(support.tau) / np.sqrt(noise), np.sqrt(lam) * w0])
+    lhs = np.concatenate([h, np.sqrt(rho) * np.eye(9)])
+    rhs = np.concatenate([np.asarray(support.tau), np.sqrt(rho) * w0])
     expected = np.linalg.lstsq(lhs, rhs, rcond=None)[0]
     _, _, w2_post, b2_post = unflatten(theta)
     np.testing.assert_allclose(np.concatenate([w2_post, b2_post[None]]), expected, rtol=1e-9, atol=1e-12)
-    np.testing.assert_allclose(precision, lhs.T @ lhs, rtol=1e-12)
+    np.testing.assert_allclose(gram, lhs.T @ lhs, rtol=1e-12)
     np.testing.assert_array_equal(theta[:56], phi[:56])  # the first layer is the generated one
 
     def loss(p):
-        return trajectory_loss(blr_posterior(p["phi"], support, p["lam"], p["noise"])[0], support.alpha,
-                               support.tau * 0.5)
+        return trajectory_loss(blr_posterior(p["phi"], support, p["ratio"])[0], support.alpha, support.tau * 0.5)
 
-    p = {"phi": phi, "lam": log_lam, "noise": log_noise}
+    p = {"phi": phi, "ratio": log_ratio}
     grad = jax.grad(loss)(p)
     for i in range(3):
         v = jax.tree_util.tree_map(lambda a: jax.random.normal(jax.random.PRNGKey(20 + i), a.shape, a.dtype), p)
@@ -185,3 +186,109 @@ def test_blr_posterior_is_ridge_regression_toward_the_prior(x64):
         fd = (loss(plus) - loss(minus)) / (2 * step)
         dot = sum(float(jnp.vdot(g, d)) for g, d in zip(jax.tree.leaves(grad), jax.tree.leaves(v)))
         assert dot == pytest.approx(float(fd), rel=1e-5, abs=1e-9)
+
+
+def test_blr_samples_have_the_posterior_covariance_and_the_nll_trains_only_the_noise(x64):
+    """Draws of blr_sample have mean M and covariance sigma_j^2 G^{-1} (4000 draws: the tolerance is about 6
+    standard errors of the estimates); the predictive NLL has zero gradient in everything but the noise scales,
+    and its minimiser over a shared noise scale is the mean of r^2 / (1 + h G^-1 h^T) (the closed form)."""
+    from armfleet.meta import blr_posterior, blr_predictive_nll, blr_sample
+    from armfleet.models.decoder import unflatten
+
+    support = _support(jax.random.PRNGKey(11))
+    query = _support(jax.random.PRNGKey(13))
+    phi = init_decoder(jax.random.PRNGKey(12)).astype(jnp.float64)
+    theta, gram = blr_posterior(phi, support, jnp.asarray(0.3))
+    log_noise = jnp.linspace(-3.0, -1.0, 98)
+    draws = jax.vmap(lambda k: blr_sample(theta, gram, log_noise, k))(jax.random.split(jax.random.PRNGKey(5), 4000))
+    w = np.asarray(jax.vmap(lambda d: jnp.concatenate([unflatten(d)[2], unflatten(d)[3][None]]))(draws))
+    m = np.asarray(jnp.concatenate([unflatten(theta)[2], unflatten(theta)[3][None]]))
+    cov = np.linalg.inv(np.asarray(gram))
+    for j in (0, 50, 97):
+        sigma2 = float(np.exp(log_noise[j]))
+        emp = np.cov(w[:, :, j].T)
+        scale = sigma2 * np.sqrt(np.outer(np.diag(cov), np.diag(cov)))
+        assert np.max(np.abs(emp - sigma2 * cov) / scale) < 6 * np.sqrt(2 / 4000) * 2
+        assert np.max(np.abs(w[:, :, j].mean(0) - m[:, j]) / np.sqrt(sigma2 * np.diag(cov))) < 6 / np.sqrt(4000)
+    np.testing.assert_array_equal(np.asarray(draws[:, :56]), np.broadcast_to(np.asarray(theta[:56]), (4000, 56)))
+
+    weight = jnp.ones(5)
+    grads = jax.grad(blr_predictive_nll, argnums=(0, 1, 2))(theta, gram, log_noise, support, query, weight)
+    assert float(jnp.abs(grads[0]).max()) == 0 and float(jnp.abs(grads[1]).max()) == 0
+    assert float(jnp.abs(grads[2]).max()) > 0
+    h = np.concatenate([np.maximum(np.asarray(query.alpha) @ np.asarray(unflatten(theta)[0]) +
+                                   np.asarray(unflatten(theta)[1]), 0), np.ones((5, 1))], axis=1)
+    lev = np.einsum("ki,ij,kj->k", h, cov, h)
+    r2 = (np.asarray(decode(theta, query.alpha)) - np.asarray(query.tau)) ** 2
+    best = np.log(np.mean(r2 / (1 + lev)[:, None]))
+    nll = lambda s: float(blr_predictive_nll(theta, gram, jnp.full(98, s), support, query, weight))  # noqa: E731
+    assert nll(best) < min(nll(best - 0.05), nll(best + 0.05))
+
+
+def test_end_loss_is_the_squared_task_space_miss_and_its_meta_gradient_matches_fd(x64):
+    """The task-space term equals ||FK(last command) - end||^2 / END_SCALE^2 computed independently (the robot's
+    float64 NumPy FK), and the outer loss with it has a meta-gradient matching finite differences."""
+    from armfleet.meta import EndTarget
+    from armfleet.meta.methods import END_SCALE, end_loss
+    from armfleet.models.normalize import denormalize, scales
+    from armfleet.robots import make_fleet
+
+    robot = make_fleet(("panda",), 2, seed=3)[1]
+    home, half = scales(robot)
+    kin = jax.tree_util.tree_map(jnp.asarray, robot.kin_params(np.float64))
+    pred = 0.3 * jax.random.normal(jax.random.PRNGKey(1), (7, 98), jnp.float64)
+    ends = robot.fk(np.zeros((7, 7)) + robot.home) + 0.01
+    target = EndTarget(kin, jnp.asarray(home), jnp.asarray(half), jnp.asarray(ends))
+    weight = jnp.asarray([1, 1, 1, 1, 1, 0, 1], jnp.float64)
+    q = denormalize(robot, np.asarray(pred))[:, -1]
+    miss = np.sum((robot.fk(q) - ends) ** 2, axis=-1) / END_SCALE**2
+    expected = np.sum(miss * np.asarray(weight)) / 6
+    assert float(end_loss(pred, weight, target)) == pytest.approx(expected, rel=1e-10)
+
+    support, query = _support(jax.random.PRNGKey(3)), _support(jax.random.PRNGKey(4), k=7)
+    cfg = MethodConfig(method="ours")
+    params = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), init(jax.random.PRNGKey(6), cfg))
+
+    def loss(p):
+        return task_loss(p, support, query, weight, jax.random.PRNGKey(5), cfg, 5e-3, target, 1.0)
+
+    grad = jax.grad(loss)(params)
+    direction = jax.tree_util.tree_map(lambda a: jax.random.normal(jax.random.PRNGKey(7), a.shape, a.dtype), params)
+    h = 1e-8
+    plus = jax.tree_util.tree_map(lambda p, d: p + h * d, params, direction)
+    minus = jax.tree_util.tree_map(lambda p, d: p - h * d, params, direction)
+    fd = (loss(plus) - loss(minus)) / (2 * h)
+    dot = sum(jnp.vdot(x, y) for x, y in zip(jax.tree.leaves(grad), jax.tree.leaves(direction)))
+    assert float(dot) == pytest.approx(float(fd), rel=1e-5)
+    assert float(loss(params)) > float(task_loss(params, support, query, weight, jax.random.PRNGKey(5), cfg, 5e-3))
+
+
+def test_balanced_draws_give_every_platform_the_same_share():
+    """(d20) trains on 291 robots of three platforms and 20 of the fourth: drawn uniformly, the fourth gets
+    20/311 = 6% of the tasks; balanced, each platform gets 1/4 (and robots within a platform stay uniform)."""
+    from armfleet.meta.train import platform_weights
+
+    group = jnp.asarray([0] * 97 + [1] * 97 + [2] * 97 + [3] * 20, jnp.float32)
+    p = np.asarray(platform_weights(group))
+    shares = [p[np.asarray(group) == g].sum() for g in range(4)]
+    np.testing.assert_allclose(shares, 0.25, rtol=1e-6)
+    np.testing.assert_allclose(p[-20:], 0.25 / 20, rtol=1e-6)
+    draws = np.asarray(jax.random.choice(jax.random.PRNGKey(0), 311, (20000,), p=jnp.asarray(p)))
+    assert abs(np.mean(draws >= 291) - 0.25) < 0.02  # 0.02: over 6 standard errors of a share from 20,000 draws
+
+
+def test_small_spd_solves_match_numpy(x64):
+    """blr's Cholesky and triangular solves (plain XLA loops, armfleet.meta.linalg) against NumPy, batched."""
+    from armfleet.meta.linalg import cholesky, solve_lower, solve_upper, spd_solve
+
+    rng = np.random.default_rng(0)
+    m = rng.normal(size=(4, 9, 9))
+    a = m @ np.swapaxes(m, -1, -2) + 0.1 * np.eye(9)
+    b = rng.normal(size=(4, 9, 5))
+    low = np.asarray(cholesky(jnp.asarray(a)))
+    np.testing.assert_allclose(low, np.linalg.cholesky(a), rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(spd_solve(jnp.asarray(a), jnp.asarray(b))), np.linalg.solve(a, b),
+                               rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(low @ np.asarray(solve_lower(jnp.asarray(low), jnp.asarray(b))), b, atol=1e-10)
+    up = np.swapaxes(low, -1, -2)
+    np.testing.assert_allclose(up @ np.asarray(solve_upper(jnp.asarray(up), jnp.asarray(b))), b, atol=1e-10)

@@ -20,6 +20,7 @@ from armfleet.data.shards import shard_name, write_dataset  # noqa: E402
 from armfleet.errors import ExecutorError  # noqa: E402
 from armfleet.eval import PRESETS  # noqa: E402
 from armfleet.eval.reproduce import reproduce  # noqa: E402
+from armfleet.meta import OracleConfig  # noqa: E402
 from armfleet.executors import ExecutorConfig, LocalExecutor, make_executor  # noqa: E402
 from armfleet.models import VAEConfig  # noqa: E402
 from armfleet.policy import PolicyConfig  # noqa: E402
@@ -118,8 +119,8 @@ def test_tiny_reproduce_grid_through_ray_equals_local(cluster, tmp_path):
     cfg = quick.__class__(
         data=GenerateConfig(per_platform=22, targets=TargetConfig(count=24)), vae=VAEConfig(steps=200),
         policy=PolicyConfig(iterations=10), train=quick.train.__class__(epochs=2, meta_batch=8, learning_rate=1e-3),
-        methods=("ours", "maml"), scenarios=("b",), n_test=2, held_out_goals=20, oracle_steps=100,
-        reference_targets=100, seeds=2)
+        methods=("ours", "maml"), scenarios=("b",), n_test=2, held_out_goals=20,
+        oracle=OracleConfig(steps=100, check_every=50), reference_targets=100, seeds=2)
     local = reproduce(tmp_path / "local", cfg, preset="quick")
     shutil.copytree(tmp_path / "local", tmp_path / "ray")  # same data, VAE and sub-policy: only the grid reruns
     for name in ("units", "models", "results.json", "report.md", "figures"):

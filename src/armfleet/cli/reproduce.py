@@ -13,7 +13,7 @@ from rich.table import Table
 from armfleet.cli.common import command_line, err, executor_config, out, progress_bar
 from armfleet.data import TargetConfig
 from armfleet.eval import PRESETS, reproduce
-from armfleet.eval.reproduce import RUN_KIND
+from armfleet.eval.reproduce import RUN_KIND, VARIANTS
 from armfleet.executors import make_executor
 from armfleet.io import check_directory, is_resumable
 
@@ -42,11 +42,19 @@ class Reproduce:
     em_iterations: Annotated[int | None, tyro.conf.arg(metavar="INT")] = None
     """override the preset's EM iterations of the sub-policy"""
     oracle_steps: Annotated[int | None, tyro.conf.arg(metavar="INT")] = None
-    """override the preset's Adam steps of the oracle decoders"""
+    """override the preset's Adam steps of the oracle decoders (fitted with early stopping on a held-out part)"""
     methods: Annotated[str | None, tyro.conf.arg(metavar="LIST")] = None
     """comma-separated subset of ours,maml,versa,avi (the default: the paper's four), and blr"""
     scenarios: Annotated[str | None, tyro.conf.arg(metavar="LIST")] = None
     """comma-separated subset of a,b,c,d10,d20"""
+    ablation: Annotated[str | None, tyro.conf.arg(metavar="LIST")] = None
+    """the ablation study: comma-separated variants of ours trained in scenario (b) beside it (ours-paper is the
+    paper's protocol), or all; see armfleet.eval.reproduce.VARIANTS"""
+    labels: Annotated[Literal["encoder", "policy"] | None, tyro.conf.arg(metavar="{encoder,policy}")] = None
+    """override how the meta-learners' trajectories get their action latents: encoder (the paper's Sec. IV-D)
+    or policy (alpha' = pi(end position))"""
+    end_weight: Annotated[float | None, tyro.conf.arg(metavar="FLOAT")] = None
+    """override the weight of the task-space term of the meta-training loss (0: the paper's Eq. 4 alone)"""
     seed: int = 0
     """seed of the dataset, the trainings, the demonstrations and the samples"""
     seeds: int = 1
@@ -70,8 +78,17 @@ class Reproduce:
         if self.targets is not None:
             data = dataclasses.replace(data, targets=TargetConfig(count=self.targets))
         changes = {"data": data, "seed": self.seed, "seeds": self.seeds}
+        train = cfg.train
         if self.epochs is not None:
-            changes["train"] = dataclasses.replace(cfg.train, epochs=self.epochs)
+            train = dataclasses.replace(train, epochs=self.epochs)
+        if self.end_weight is not None:
+            train = dataclasses.replace(train, end_weight=self.end_weight)
+        changes["train"] = train
+        if self.labels is not None:
+            changes["labels"] = self.labels
+        if self.ablation:
+            names = [v.strip() for v in self.ablation.split(",") if v.strip()]
+            changes["ablation"] = tuple(VARIANTS) if names == ["all"] else tuple(names)
         if self.n_test is not None:
             changes["n_test"] = self.n_test
         if self.vae_steps is not None:
@@ -79,7 +96,7 @@ class Reproduce:
         if self.em_iterations is not None:
             changes["policy"] = dataclasses.replace(cfg.policy, iterations=self.em_iterations)
         if self.oracle_steps is not None:
-            changes["oracle_steps"] = self.oracle_steps
+            changes["oracle"] = dataclasses.replace(cfg.oracle, steps=self.oracle_steps)
         if self.methods:
             changes["methods"] = tuple(m.strip() for m in self.methods.split(",") if m.strip())
         if self.scenarios:

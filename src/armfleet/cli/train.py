@@ -164,6 +164,9 @@ class MetaTrain:
     """robots (tasks) per step"""
     learning_rate: float = TrainConfig.learning_rate
     """Adam's step size; the paper's 1e-4 (the paper preset of `reproduce` uses 1e-3)"""
+    end_weight: float = TrainConfig.end_weight
+    """weight of the task-space term of the outer loss (the end position of each query trajectory through the
+    training robot's forward kinematics; 0: the paper's loss alone); adaptation never needs the kinematics"""
     seed: int = 0
     """seed of the initialisation and the task sampling"""
     save_every: int = 25
@@ -174,7 +177,8 @@ class MetaTrain:
     def run(self) -> None:
         assert self.method in METHODS
         method = MethodConfig(method=self.method)
-        cfg = TrainConfig(epochs=self.epochs, meta_batch=self.meta_batch, learning_rate=self.learning_rate)
+        cfg = TrainConfig(epochs=self.epochs, meta_batch=self.meta_batch, learning_rate=self.learning_rate,
+                          end_weight=self.end_weight)
         if self.save_every < 1:
             raise ConfigError(f"--save-every {self.save_every} must be at least 1")
         ds = load_dataset(self.data)

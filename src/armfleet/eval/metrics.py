@@ -23,13 +23,40 @@ def mean_ci95(values) -> tuple[float, float, float]:
     return m, m - half, m + half
 
 
+def executed_ends(robot, trajectories_norm) -> np.ndarray:
+    """Tool positions (..., 3) in metres at the last command of normalised trajectories (..., 98) executed on
+    ``robot`` (commands clipped to its joint limits, as its position controller does). Float64 FK."""
+    q = denormalize(robot, np.asarray(trajectories_norm, dtype=np.float64))[..., -1, :]
+    return robot.fk(np.clip(q, robot.lower, robot.upper))
+
+
 def reaching_errors(robot, trajectories_norm, goals) -> np.ndarray:
     """Distances (m) from ``goals`` (G, 3) of the tool at the last command of normalised trajectories
-    (..., G, 98), executed on ``robot`` (commands clipped to its joint limits, as its position controller does).
-    Float64 forward kinematics."""
-    q = denormalize(robot, np.asarray(trajectories_norm, dtype=np.float64))[..., -1, :]
-    q = np.clip(q, robot.lower, robot.upper)
-    return np.linalg.norm(robot.fk(q) - np.asarray(goals), axis=-1)
+    (..., G, 98), executed on ``robot`` (:func:`executed_ends`)."""
+    return np.linalg.norm(executed_ends(robot, trajectories_norm) - np.asarray(goals), axis=-1)
 
 
-__all__ = ["mean_ci95", "predict_many", "reaching_errors"]
+#: chi-square quantile of 3 degrees of freedom at 0.9: the 90% region of a 3-D Gaussian
+CHI2_3_90 = float(stats.chi2.ppf(0.9, 3))
+
+
+def coverage90(ends, goals) -> float | None:
+    """Share of the goals that lie inside the method's 90% predictive region of where its tool ends.
+
+    ``ends`` (S, G, 3): the executed end positions of S sampled policies for goals (G, 3). The region for goal g
+    is the 90% ellipsoid of the Gaussian fitted to the S end positions (mean, sample covariance):
+    (g - mu)^T Sigma^-1 (g - mu) <= chi2_3(0.9). A calibrated method covers about 90% of the goals; one whose
+    samples agree with each other but miss covers few. None for fewer than 4 samples (one solution, no spread).
+    """
+    ends = np.asarray(ends, dtype=np.float64)
+    if ends.shape[0] < 4:
+        return None
+    mu = ends.mean(axis=0)
+    d = ends - mu
+    cov = np.einsum("sgi,sgj->gij", d, d) / (ends.shape[0] - 1) + 1e-12 * np.eye(3)
+    e = np.asarray(goals, dtype=np.float64) - mu
+    m2 = np.einsum("gi,gij,gj->g", e, np.linalg.inv(cov), e)
+    return float(np.mean(m2 <= CHI2_3_90))
+
+
+__all__ = ["CHI2_3_90", "coverage90", "executed_ends", "mean_ci95", "predict_many", "reaching_errors"]

@@ -136,6 +136,62 @@ def _cell(mean: float, ci) -> str:
     return f"{mean:.2f}" if hi - lo < 0.005 else f"{mean:.2f} [{lo:.2f}, {hi:.2f}]"
 
 
+def coverage_section(results: dict) -> list[str]:
+    """Calibration of the uncertainty: per method and scenario, the share of held-out goals inside the 90%
+    predictive region of its sampled policies' executed end positions (armfleet.eval.metrics.coverage90)."""
+    scenarios = list(results["scenarios"])
+    methods = [m for m in ORDER if any(results["scenarios"][s]["methods"].get(m, {}).get("coverage90") is not None
+                                       for s in scenarios)]
+    if not methods:
+        return []
+    md = ["## Calibration of the uncertainty", "",
+          "Share of the held-out goals of the novel robots that lie inside the method's 90% predictive region: the "
+          "90% ellipsoid of a Gaussian fitted to the executed end positions of its 20 sampled policies (over robots "
+          "and training seeds). A calibrated method covers about 90%; a method whose samples agree with each other "
+          "but miss the goal covers few, and its spread says nothing about its error. MAML and the references give "
+          "one solution and no region.", "",
+          "| method | " + " | ".join(scenarios) + " |", "|---|" + "---|" * len(scenarios)]
+    for m in methods:
+        cells = []
+        for s in scenarios:
+            c = results["scenarios"][s]["methods"].get(m, {}).get("coverage90")
+            cells.append("" if c is None else f"{100 * c:.0f}%")
+        md.append(f"| {m} | " + " | ".join(cells) + " |")
+    return md + [""]
+
+
+def ablation_section(results: dict) -> list[str]:
+    """The ablation study (``--ablation``): variants of ours in scenario (b), beside the run's own ours."""
+    rows = results.get("ablation") or {}
+    if not rows:
+        return []
+    b = results["scenarios"].get("b", {}).get("methods", {})
+    cfg = results["config"]
+    md = ["## Ablation: what moves ours (scenario b)", "",
+          f"Each row is ours with one change from the run's protocol (latent labels `{cfg.get('labels')}`, "
+          f"task-space weight {cfg['train'].get('end_weight', 0)}, {cfg['train']['epochs']} epochs), trained and "
+          f"evaluated in scenario (b) with the same {cfg.get('seeds', 1)} training seed(s), demonstrations and "
+          "goals; `ours-paper` is the paper's protocol. Mean reaching error over the novel robots (cm), each "
+          "seed's mean and the 95% interval across seeds; how far the policies miss their own 5 demonstrations' end "
+          "positions; and how far their joint trajectories lie from the robot's own planned ones (RMS over joints "
+          "and waypoints, the shape of the motion, which the reaching error does not see).", "",
+          "| variant | change | mean (cm) | per seed [95% across seeds] | demonstrations missed by (cm) | "
+          "trajectory RMS (deg) |", "|---|---|---|---|---|---|"]
+
+    def line(name, about, res):
+        sd = res["seeds"]
+        seeds = " / ".join(f"{v:.2f}" for v in sd["mean_cm"]) + f" [{sd['ci95_cm'][0]:.2f}, {sd['ci95_cm'][1]:.2f}]"
+        demo, rms = res.get("demo_cm"), res.get("joint_rms_deg")
+        return (f"| {name} | {about} | {res['mean_cm']:.2f} | {seeds} | {'' if demo is None else f'{demo:.2f}'} | "
+                f"{'' if rms is None else f'{rms:.2f}'} |")
+
+    if "ours" in b:
+        md.append(line("ours", "(the run's protocol)", b["ours"]))
+    for name, res in rows.items():
+        md.append(line(name, res["about"], res))
+    return md + [""]
+
+
 def write_report(out: Path, results: dict, raw: dict) -> None:
     figures = out / "figures"
     cfg = results["config"]
@@ -185,6 +241,8 @@ def write_report(out: Path, results: dict, raw: dict) -> None:
         md += [""] + verdicts(result) + [""]
         bars(scenario, result, figures / f"scenario_{scenario}.png")
         md += [f"![{scenario}](figures/scenario_{scenario}.png)", ""]
+    md += coverage_section(results)
+    md += ablation_section(results)
     if latents(raw, figures / "latents.png"):
         md += ["## Task latent space (Fig. 7)", "", "![latents](figures/latents.png)", ""]
     curves(raw, figures / "training_curves.png")

@@ -37,23 +37,55 @@ from armfleet.data import GenerateConfig, TargetConfig, load_dataset, sample_tar
 from armfleet.data.shards import write_dataset
 from armfleet.errors import ConfigError
 from armfleet.executors import Executor, LocalExecutor
-from armfleet.eval.metrics import mean_ci95, predict_many, reaching_errors
+from armfleet.eval.metrics import coverage90, executed_ends, mean_ci95, predict_many, reaching_errors
 from armfleet.eval.scenarios import SCENARIOS, labels, splits, stack_train_ids
 from armfleet.provenance import code_commit
 from armfleet.io import atomic_write_text, is_resumable, output_lock, read_json, start_resumable
-from armfleet.meta import (METHODS, PAPER_METHODS, REGISTRY, MethodConfig, Resume, Support, TrainConfig,
-                           adapt_samples, decode_many, encode_task, init, meta_train_runs, task_data, train_oracle)
+from armfleet.meta import (METHODS, PAPER_METHODS, REGISTRY, EndTarget, MethodConfig, OracleConfig, Resume, Support,
+                           TrainConfig, adapt_samples, decode_many, encode_task, init, meta_train_runs, task_data,
+                           train_oracle)
 from armfleet.models import VAEConfig, train_vae
 from armfleet.policy import PolicyConfig
 from armfleet.policy.adapted import save_model
 from armfleet.policy.reference import train_reference_policy
 from armfleet.policy.reference import load_policy, load_vae, reference_data, save_policy, save_vae
-from armfleet.policy.subpolicy import features, policy_mean
+from armfleet.policy.subpolicy import goal_latents
 from armfleet.robots.calibrate import calibrate_scales
 from armfleet.robots.ik import robot_id, solve_ik
 from armfleet.robots.platforms import load
 
 
+#: how the meta-learners' trajectories get their action latents (ReproduceConfig.labels)
+LABELS = ("encoder", "policy")
+
+
+@dataclasses.dataclass(frozen=True)
+class Variant:
+    """A row of the ablation study: a meta-learner of the registry under a protocol that differs from the run's
+    in ``method`` (MethodConfig fields), ``train`` (TrainConfig fields) and/or ``labels``."""
+
+    base: str
+    about: str
+    method: tuple[tuple[str, object], ...] = ()
+    train: tuple[tuple[str, object], ...] = ()
+    labels: str | None = None
+
+
+#: the ablation study's rows (``--ablation``), trained and evaluated in scenario (b) beside the run's own ours
+VARIANTS: dict[str, Variant] = {
+    "ours-paper": Variant("ours", "the paper's protocol: encoder labels (Sec. IV-D), Eq. 4 alone",
+                          train=(("end_weight", 0.0),), labels="encoder"),
+    "ours-policy-labels": Variant("ours", "labels alpha' = pi(end position) instead of the encoder's",
+                                  labels="policy"),
+    "ours-end-0.1": Variant("ours", "task-space weight 0.1 instead of 1", train=(("end_weight", 0.1),)),
+    "ours-3000-steps": Variant("ours", "a quarter of the budget: 3,000 steps (250 epochs)",
+                               train=(("max_steps", 3000),)),
+    "ours-meta-sgd": Variant("ours", "a learned inner learning rate per parameter (Meta-SGD)",
+                             method=(("meta_sgd", True),)),
+    "ours-3-steps": Variant("ours", "3 inner gradient steps instead of 1", method=(("inner_steps", 3),)),
+}
+#: the ablation of the paper preset (the rows that fit its time budget)
+PAPER_ABLATION = ("ours-paper", "ours-policy-labels", "ours-end-0.1", "ours-3000-steps")
 #: the output kind of a run directory (armfleet.io)
 RUN_KIND = "reproduce-run"
 #: named stream of the training seeds: seed k > 0 uses fold_in(run key, SEED_STREAM + k)
@@ -75,22 +107,34 @@ class ReproduceConfig:
     shots: int = 5
     samples: int = 20
     held_out_goals: int = 100
-    oracle_steps: int = 3000
+    oracle: OracleConfig = OracleConfig()
     reference_targets: int = 1000
+    #: the action latents the meta-learners' trajectories are labelled with: "encoder", the paper's (Sec. IV-D:
+    #: the VAE-encoder mean of the reference trajectory with the nearest end position), or "policy", the
+    #: sub-policy's latent for the trajectory's end position, alpha' = pi(end): what the decoders get at run time
+    labels: str = "encoder"
     seed: int = 0
     seeds: int = 1
+    #: rows of the ablation study (names of VARIANTS), each trained in scenario (b) with every training seed
+    ablation: tuple[str, ...] = ()
+    #: at most this many meta-training steps in the scenarios that leave a platform out (c, d10, d20; None: the
+    #: train config's budget), where 4 splits x 3 scenarios make most of the compute
+    transfer_max_steps: int | None = None
 
     def __post_init__(self):
         for m in self.methods:
             if m not in METHODS:
                 raise ConfigError(f"unknown method {m!r}: choose from {', '.join(METHODS)}")
+        for v in self.ablation:
+            if v not in VARIANTS:
+                raise ConfigError(f"unknown ablation variant {v!r}: choose from {', '.join(VARIANTS)}")
         for s in self.scenarios:
             if s not in SCENARIOS:
                 raise ConfigError(f"unknown scenario {s!r}: choose from {', '.join(SCENARIOS)}")
         if self.shots != 5:
             raise ConfigError("the meta-learners' encoder takes exactly 5 demonstrations (shots = 5)")
-        if self.oracle_steps < 1:
-            raise ConfigError(f"--oracle-steps {self.oracle_steps} must be at least 1")
+        if self.labels not in LABELS:
+            raise ConfigError(f"unknown latent labels {self.labels!r}: choose from {', '.join(LABELS)}")
         if isinstance(self.seeds, bool) or not isinstance(self.seeds, int) or self.seeds < 1:
             raise ConfigError(f"--seeds {self.seeds} must be at least 1 training seed")
         if self.n_test < 1:
@@ -108,7 +152,11 @@ PRESETS = {
     # the paper: 400 robots, 200 targets, 1000 epochs, 3 novel robots per platform, 20 policies; one measured
     # deviation: Adam 1e-3, not 1e-4 (at 1e-4 the training-query loss of scenario (b) was still falling at epoch
     # 1000: 0.0307 against 0.0235 at 1e-3; chosen on the training loss only, never on test robots)
-    "paper": ReproduceConfig(train=TrainConfig(learning_rate=1e-3)),
+    # Beyond the paper, measured in scenario (b) over 3 training seeds (the ablation section of the report): the
+    # task-space term of the outer loss (end_weight 1, TrainConfig's default). For time on 2 cores, c and d train
+    # 3,000 steps (333 epochs) instead of 1000 epochs, the same for every method.
+    "paper": ReproduceConfig(train=TrainConfig(learning_rate=1e-3), methods=(*PAPER_METHODS, "blr"),
+                             transfer_max_steps=3000, ablation=PAPER_ABLATION),
     # under 3 minutes on 2 cores: 4 x 24 robots (d20 needs 20 besides the novel ones), 60 targets, 500 extra
     # reference targets, 150 epochs at meta-batch 8 and learning rate 1e-3, 2 novel robots per platform: a
     # smoke run of the whole protocol, far too short a training for the paper's numbers
@@ -117,7 +165,7 @@ PRESETS = {
         vae=VAEConfig(steps=2000),
         policy=PolicyConfig(iterations=150),
         train=TrainConfig(epochs=150, meta_batch=8, learning_rate=1e-3),
-        n_test=2, held_out_goals=50, oracle_steps=1500, reference_targets=500,
+        n_test=2, held_out_goals=50, oracle=OracleConfig(steps=3000, check_every=250), reference_targets=500,
     ),
 }
 
@@ -175,12 +223,15 @@ class Run:
             save_policy(pol_dir, policy, config={"policy": to_jsonable(self.cfg.policy), "curve": curve},
                         overwrite=True)
         self.policy, _ = load_policy(pol_dir)
-        self.data, self.match = task_data(self.ds, self.vae, self.ref)
+        encoder_data, self.match = task_data(self.ds, self.vae, self.ref, kinematics=True)
+        #: pi(end position) of every trajectory: the oracle's labels, and the meta-learners' with labels="policy"
+        self.policy_alpha = goal_latents(self.policy, self.ds.end_positions, box)
+        self.data_by_labels = {"encoder": encoder_data,
+                               "policy": encoder_data._replace(alpha=self.policy_alpha.astype(np.float32))}
+        self.data = self.data_by_labels[self.cfg.labels]
         self.goals = sample_targets(TargetConfig(count=self.cfg.held_out_goals, center=tuple(box[0]),
                                                  half_extents=tuple(box[1])), key=jax.random.fold_in(self.key, 12))
-        center, half = (jnp.asarray(b, jnp.float32) for b in box)
-        self.goal_alpha = np.asarray(policy_mean(self.policy, features(jnp.asarray(self.goals, jnp.float32),
-                                                                       center, half)))
+        self.goal_alpha = goal_latents(self.policy, self.goals, box)
         self.labels = labels(self.ds.robots, self.cfg.n_test)
 
     def _box(self):
@@ -197,11 +248,20 @@ class Run:
         k = jax.random.fold_in(jax.random.fold_in(self.seed_key(seed), 13), robot_id(self.ds.robots[r]))
         return np.asarray(jax.random.choice(k, valid, (self.cfg.shots,), replace=False))
 
-    def support(self, r: int, seed: int = 0) -> Support:
+    def support(self, r: int, seed: int = 0, labels: str | None = None) -> Support:
         """The 5 demonstrations of test robot r (:meth:`support_indices`) as the meta-learners take them."""
         pick = self.support_indices(r, seed)
-        return Support(jnp.asarray(self.data.alpha[r, pick], jnp.float32),
-                       jnp.asarray(self.data.tau[r, pick], jnp.float32))
+        data = self.data_by_labels[labels or self.cfg.labels]
+        return Support(jnp.asarray(data.alpha[r, pick], jnp.float32), jnp.asarray(data.tau[r, pick], jnp.float32))
+
+    def protocol(self, method: str):
+        """(MethodConfig, TrainConfig, labels) of a grid method: a registry method under the run's protocol, or
+        an ablation variant (VARIANTS)."""
+        if method not in VARIANTS:
+            return MethodConfig(method=method), self.cfg.train, self.cfg.labels
+        v = VARIANTS[method]
+        return (MethodConfig(method=v.base, **dict(v.method)), dataclasses.replace(self.cfg.train, **dict(v.train)),
+                v.labels or self.cfg.labels)
 
     def _errors_cm(self, r: int, traj_norm) -> list[float]:
         errs = reaching_errors(self.ds.robots[r], traj_norm, self.goals)  # (S, G)
@@ -218,12 +278,18 @@ class Run:
         ref_traj = decode_many(jnp.asarray(self.vae["decoder"])[None], self.goal_alpha)
         for r, label in self.labels.items():
             result["no_adapt"][label] = self._errors_cm(r, ref_traj)
-            phi = train_oracle(self.data.alpha[r], self.data.tau[r], self.data.valid[r],
-                               key=jax.random.fold_in(self.key, robot_id(self.ds.robots[r])),
-                               steps=self.cfg.oracle_steps)
-            result["oracle"][label] = self._errors_cm(r, decode_many(phi[None], self.goal_alpha))
+            result["oracle"][label] = self._errors_cm(r, decode_many(self.oracle(r)[None], self.goal_alpha))
         atomic_write_text(path, json.dumps(result) + "\n", overwrite=True)
         return result
+
+    def oracle(self, r: int) -> jax.Array:
+        """The oracle decoder of test robot r: fitted to convergence to all its trajectories, labelled with the
+        latents it is driven by at run time (pi(end position)), with the task-space term on its own kinematics."""
+        d = self.data
+        end = EndTarget(jax.tree_util.tree_map(lambda a: a[r], d.kin), d.home[r], d.half[r], d.ends[r])
+        return train_oracle(self.policy_alpha[r], d.tau[r], d.valid[r],
+                            key=jax.random.fold_in(self.key, robot_id(self.ds.robots[r])), cfg=self.cfg.oracle,
+                            end=end if self.cfg.oracle.end_weight > 0 else None)
 
     def unit_calibrated_ik(self):
         """The engineer's reference: the platform's nominal description with its 8 link scales fitted by least
@@ -255,43 +321,67 @@ class Run:
             return read_json(unit / "eval.json", what="unit result")
         split_list = splits(self.ds.robots, scenario, self.cfg.n_test)
         ids = stack_train_ids(split_list)
-        mcfg = MethodConfig(method=method)
+        mcfg, tcfg, labels = self.protocol(method)
+        if scenario[0] in "cd" and self.cfg.transfer_max_steps is not None:
+            tcfg = dataclasses.replace(tcfg, max_steps=min(tcfg.max_steps or self.cfg.transfer_max_steps,
+                                                           self.cfg.transfer_max_steps))
+        data = self.data_by_labels[labels]
         ck = unit / "model"
         keys = jax.vmap(lambda s: jax.random.fold_in(jax.random.fold_in(key, 20), s))(jnp.arange(len(ids)))
         template = jax.vmap(lambda k: init(k, mcfg))(keys)
-        if (ck / "config.json").exists() and read_config(ck, kind="meta-runs").get("epochs") == self.cfg.train.epochs:
+        if (ck / "config.json").exists() and read_config(ck, kind="meta-runs").get("epochs") == tcfg.epochs:
             params = jax.tree_util.tree_map(jnp.asarray, load_checkpoint(ck, template, kind="meta-runs"))
             curve = [json.loads(line) for line in (ck / "metrics.jsonl").read_text().splitlines()]
         else:
             self.log(f"{scenario}/{method}/seed-{seed}: training {len(ids)} run(s) on {ids.shape[1]} robots each")
             curve = []
             resume = Resume(unit / "resume", fingerprint={"method": to_jsonable(mcfg),
-                                                          "train": to_jsonable(self.cfg.train),
+                                                          "train": to_jsonable(tcfg), "labels": labels,
                                                           "splits": [s.name for s in split_list]})
-            params = meta_train_runs(mcfg, self.cfg.train, self.data, ids, keys=keys, log=curve.append,
+            params = meta_train_runs(mcfg, tcfg, data, ids, keys=keys, log=curve.append,
                                      resume=resume)
             save_checkpoint(ck, params, kind="meta-runs",
-                            config={"method": to_jsonable(mcfg), "train": to_jsonable(self.cfg.train),
-                                    "epochs": self.cfg.train.epochs, "splits": [s.name for s in split_list]},
+                            config={"method": to_jsonable(mcfg), "train": to_jsonable(tcfg), "labels": labels,
+                                    "epochs": tcfg.epochs, "splits": [s.name for s in split_list]},
                             files={"metrics.jsonl": "\n".join(json.dumps(c) for c in curve) + "\n"}, overwrite=True)
             shutil.rmtree(unit / "resume", ignore_errors=True)
         result = {"per_robot": {}, "curve": [c["loss"] for c in curve], "latents": {}}
         for s, split in enumerate(split_list):
             p = jax.tree_util.tree_map(lambda a: a[s], params)
             for r in split.test:
-                sup = self.support(r, seed)
+                sup = self.support(r, seed, labels)
                 k = jax.random.fold_in(jax.random.fold_in(key, 30), robot_id(self.ds.robots[r]))
-                n = 1 if REGISTRY[method].single_solution else self.cfg.samples
+                n = 1 if REGISTRY[mcfg.method].single_solution else self.cfg.samples
                 states, losses = adapt_samples(p, sup, k, mcfg, n)
                 traj = predict_many(p, states, self.goal_alpha, mcfg)
                 result["per_robot"][self.labels[r]] = {
                     "per_policy_cm": self._errors_cm(r, traj),
                     "best_support_cm": self._errors_cm(r, traj[int(np.argmin(np.asarray(losses)))][None])[0],
+                    "coverage90": coverage90(executed_ends(self.ds.robots[r], traj), self.goals),
+                    "demo_cm": self._demo_cm(r, p, states, sup, mcfg, seed),
+                    "joint_rms_deg": self._joint_rms_deg(r, p, states, mcfg, seed, labels),
                 }
-            if REGISTRY[method].task_latent:
-                result["latents"][split.name] = self._latents(p, split, seed)
+            if REGISTRY[mcfg.method].task_latent:
+                result["latents"][split.name] = self._latents(p, split, seed, labels)
         atomic_write_text(unit / "eval.json", json.dumps(result) + "\n", overwrite=True)
         return result
+
+    def _demo_cm(self, r: int, params, states, support: Support, mcfg: MethodConfig, seed: int) -> float:
+        """How far the sampled policies miss their own 5 demonstrations' end positions (cm, mean)."""
+        traj = predict_many(params, states, np.asarray(support.alpha), mcfg)
+        ends = self.ds.end_positions[r, self.support_indices(r, seed)]
+        return float(100 * reaching_errors(self.ds.robots[r], traj, ends).mean())
+
+    def _joint_rms_deg(self, r: int, params, states, mcfg: MethodConfig, seed: int, labels: str) -> float:
+        """How far the sampled policies' trajectories lie from the test robot's own planned trajectories (RMS over
+        joints and waypoints, degrees) for the latents of those trajectories, all but the demonstrations: the
+        shape of the motion, which the reaching error does not see."""
+        from armfleet.models.normalize import denormalize
+
+        others = np.setdiff1d(np.flatnonzero(self.ds.valid[r]), self.support_indices(r, seed))
+        alpha = self.data_by_labels[labels].alpha[r, others]
+        q = denormalize(self.ds.robots[r], predict_many(params, states, alpha, mcfg))
+        return float(np.degrees(np.sqrt(np.mean((q - self.ds.trajectories[r, others]) ** 2))))
 
     def unit_export(self, method: str, result: dict) -> Path:
         """``models/b-METHOD/``: the scenario (b) model of ``method`` (trained on every platform) as a
@@ -299,7 +389,7 @@ class Run:
         path = self.out / "models" / f"b-{method}"
         if (path / "config.json").exists():
             return path
-        mcfg = MethodConfig(method=method)
+        mcfg, tcfg, labels = self.protocol(method)
         ck = self.out / "units" / "b" / method / "seed-0" / "model"
         template = jax.vmap(lambda k: init(k, mcfg))(jax.random.split(jax.random.PRNGKey(0), 1))
         params = jax.tree_util.tree_map(lambda a: a[0], load_checkpoint(ck, template, kind="meta-runs"))
@@ -308,18 +398,18 @@ class Run:
         t = self.cfg.data.targets
         per_robot = {label: float(np.mean(v["per_policy_cm"])) for label, v in result["per_robot"].items()}
         about = {"about": {"made_by": "armfleet reproduce, scenario (b)", "commit": self.commit,
-                           "train": to_jsonable(self.cfg.train), "seed": self.cfg.seed,
+                           "train": to_jsonable(tcfg), "labels": labels, "seed": self.cfg.seed,
                            "train_robots": [self.ds.robots[r].name for r in split.train],
                            "novel_robot_error_cm": {"mean": float(np.mean(list(per_robot.values()))),
                                                     "per_robot": per_robot}}}
         return save_model(path, params, mcfg, vae_dir=self.out / "vae", policy_dir=self.out / "policy",
                           targets={"center": list(t.center), "half_extents": list(t.half_extents)},
-                          train_latents=latents, about=about, overwrite=True)
+                          train_latents=latents, about=about, overwrite=True, labels=labels)
 
-    def _latents(self, params, split, seed: int):
+    def _latents(self, params, split, seed: int, labels: str | None = None):
         """Means of z for every training robot and every test robot of the split (Fig. 7)."""
         def z(r):
-            return np.asarray(encode_task(params, self.support(r, seed))[0]).tolist()
+            return np.asarray(encode_task(params, self.support(r, seed, labels))[0]).tolist()
 
         return {"train": [z(r) for r in split.train], "train_platforms": [self.ds.robots[r].platform
                                                                           for r in split.train],
@@ -336,7 +426,9 @@ def summarize_scenario(unit_results: dict, baselines: dict, test_labels: list[st
 
     ``unit_results[method]`` is the list of the method's unit results, one per training seed. Per robot: the mean
     and 95% interval over the sampled policies of every seed pooled; ``mean_cm`` the mean over robots and seeds;
-    ``seeds``: each seed's mean over robots and the 95% t-interval across seeds (with 2 or more seeds).
+    ``seeds``: each seed's mean over robots and the 95% t-interval across seeds (with 2 or more seeds);
+    ``coverage90``: the share of held-out goals inside the method's 90% predictive region
+    (:func:`armfleet.eval.metrics.coverage90`), over robots and seeds (None for one-solution methods).
     """
     methods = {}
     for method, per_seed in unit_results.items():
@@ -350,8 +442,14 @@ def summarize_scenario(unit_results: dict, baselines: dict, test_labels: list[st
         seed_means = [float(np.mean([np.mean(res["per_robot"][label]["per_policy_cm"]) for label in test_labels]))
                       for res in per_seed]
         m, lo, hi = mean_ci95(seed_means)
+        cover = [res["per_robot"][label].get("coverage90") for res in per_seed for label in test_labels]
+        demo = [res["per_robot"][label].get("demo_cm") for res in per_seed for label in test_labels]
+        rms = [res["per_robot"][label].get("joint_rms_deg") for res in per_seed for label in test_labels]
         methods[method] = {"mean_cm": float(np.mean(seed_means)), "per_robot": per_robot,
-                           "seeds": {"mean_cm": seed_means, "ci95_cm": [lo, hi]}}
+                           "seeds": {"mean_cm": seed_means, "ci95_cm": [lo, hi]},
+                           "coverage90": None if any(c is None for c in cover) else float(np.mean(cover)),
+                           "demo_cm": None if any(d is None for d in demo) else float(np.mean(demo)),
+                           "joint_rms_deg": None if any(d is None for d in rms) else float(np.mean(rms))}
     for name in REFERENCES:
         per_robot = {}
         for label in test_labels:
@@ -399,6 +497,7 @@ def _reproduce(run: Run, cfg: ReproduceConfig, preset: str, command: str | None)
     out = run.out
     grid = [("baselines",), ("calibrated_ik",)] + [(s, m, k) for s in cfg.scenarios for m in cfg.methods
                                                    for k in range(cfg.seeds)]
+    grid += [("b", v, k) for v in cfg.ablation for k in range(cfg.seeds)]
     total = 2 + len(grid)
     done = 0
 
@@ -431,8 +530,14 @@ def _reproduce(run: Run, cfg: ReproduceConfig, preset: str, command: str | None)
                 run.unit_export(method, raw[scenario][method])
         test_labels = [run.labels[r] for s in splits(run.ds.robots, scenario, cfg.n_test) for r in s.test]
         scenarios[scenario] = summarize_scenario(per_method, baselines, test_labels)
+    ablation = {}
+    if cfg.ablation:
+        b_labels = [run.labels[r] for s in splits(run.ds.robots, "b", cfg.n_test) for r in s.test]
+        rows = {v: [found[("b", v, k)] for k in range(cfg.seeds)] for v in cfg.ablation}
+        ablation = {v: {**res, "about": VARIANTS[v].about}
+                    for v, res in summarize_scenario(rows, baselines, b_labels)["methods"].items() if v in rows}
     results = {"preset": preset, "commit": run.commit, "command": command, "config": to_jsonable(cfg),
-               "scenarios": scenarios,
+               "scenarios": scenarios, "ablation": ablation,
                "policy_reference_error_cm": float(100 * reaching_errors(
                    run.ref.robot, decode_many(jnp.asarray(run.vae["decoder"])[None], run.goal_alpha),
                    run.goals).mean()),

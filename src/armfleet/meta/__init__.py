@@ -1,14 +1,16 @@
 """Meta-learning: consistent action latents, the four meta-learners, and meta-training."""
 
-from armfleet.meta.baselines import best_sample, train_oracle
+from armfleet.meta.baselines import OracleConfig, best_sample, train_oracle
 from armfleet.meta.latents import consistent_latents, task_data
 from armfleet.meta.methods import (METHODS, PAPER_METHODS, REGISTRY, Method, MethodConfig, Support, blr_posterior,
+                                   blr_predictive_nll, blr_sample, EndTarget, end_loss,
                                    decode_many, adapt, adapt_samples, encode_task, init,
                                    inner_step, predict, predict_many, support_loss, task_loss)
 from armfleet.meta.train import (Resume, TaskData, TrainConfig, make_step, meta_train, meta_train_runs, query_size,
                                  sample_tasks, train_step_runs)
 
-__all__ = ["METHODS", "PAPER_METHODS", "REGISTRY", "adapt", "adapt_samples", "best_sample", "blr_posterior",
+__all__ = ["EndTarget", "end_loss", "OracleConfig", "blr_predictive_nll", "blr_sample",
+           "METHODS", "PAPER_METHODS", "REGISTRY", "adapt", "adapt_samples", "best_sample", "blr_posterior",
            "consistent_latents", "decode_many", "encode_task", "init", "inner_step", "make_step", "meta_train",
            "meta_train_runs", "Method", "MethodConfig", "predict", "predict_many", "query_size", "Resume",
            "sample_tasks", "Support", "support_loss", "task_data", "task_loss", "TaskData", "train_oracle",

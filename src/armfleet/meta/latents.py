@@ -27,12 +27,20 @@ def consistent_latents(end_positions, ref_end_positions, ref_tau, vae: dict):
     return ref_alpha[nearest].reshape(ends.shape[:-1] + (-1,)), dist.reshape(ends.shape[:-1])
 
 
-def task_data(ds, vae: dict, ref):
+def task_data(ds, vae: dict, ref, *, kinematics: bool = True):
     """Every trajectory of dataset ``ds`` with its consistent latent under the reference ``ref``: the
-    meta-learners' :class:`~armfleet.meta.train.TaskData` and the match distances (R, N) in metres."""
+    meta-learners' :class:`~armfleet.meta.train.TaskData` and the match distances (R, N) in metres.
+    ``kinematics``: also the robots' kinematics and end positions (the task-space term of the outer loss)."""
     from armfleet.meta.train import TaskData
-    from armfleet.models.normalize import normalize
+    from armfleet.models.normalize import normalize, scales
+    from armfleet.robots.ik import stack_params
 
     alpha, dist = consistent_latents(ds.end_positions, ref.end_positions, ref.tau, vae)
     tau = np.stack([normalize(r, ds.trajectories[i]) for i, r in enumerate(ds.robots)])
-    return TaskData(alpha, tau, ds.valid.astype(np.float32)), dist
+    platforms = list(dict.fromkeys(r.platform for r in ds.robots))
+    group = np.array([platforms.index(r.platform) for r in ds.robots], np.float32)
+    data = TaskData(alpha, tau, ds.valid.astype(np.float32), group=group)
+    if kinematics:
+        home, half = (np.stack(a) for a in zip(*(scales(r) for r in ds.robots)))
+        data = data._replace(kin=stack_params(ds.robots), home=home, half=half, ends=ds.end_positions)
+    return data, dist

@@ -12,7 +12,14 @@ log-likelihood of the 938-parameter decoder, up to a constant).
   L(query) + beta KL.
 * avi:   ours without the gradient step: theta = phi = p_varphi(z).
 * blr:   beyond the paper: ours with the gradient step replaced by the exact Bayesian posterior of the
-  decoder's last layer given the support set (:func:`blr_posterior`); loss = L(posterior mean, query) + beta KL.
+  decoder's last layer given the support set (:func:`blr_posterior`); loss = L(posterior mean, query) + beta KL
+  + the predictive negative log-likelihood of the query (:func:`blr_predictive_nll`, which trains only the
+  noise scales, so that the sampled policies' spread is calibrated); its 20 policies are posterior samples.
+
+Beyond the paper, for every method: the outer loss may add ``end_weight`` x :func:`end_loss`, the squared miss
+of the query trajectories' end positions through the training robot's forward kinematics (the quantity the
+reaching error measures). Meta-training knows the simulated training robots' kinematics; adaptation to a new
+robot still uses its demonstrations only.
 
 Every method is a :class:`Method` in :data:`REGISTRY`: ``init(key, cfg) -> params``,
 ``adapt(params, support, key, cfg) -> (state, kl)``, where the state is what ``predict(params, state, alpha)``
@@ -29,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from armfleet.errors import ConfigError
+from armfleet.meta.linalg import cholesky, solve_upper, spd_solve
 from armfleet.models.decoder import ALPHA_DIM, OUT, decode, init_decoder, n_params, trajectory_loss
 from armfleet.models.mlp import gaussian_kl, init_mlp, mlp
 
@@ -44,12 +52,18 @@ class MethodConfig:
     method: str = "ours"
     inner_lr: float = 0.1
     first_order: bool = False
+    #: gradient steps of the inner loop (the paper: 1)
+    inner_steps: int = 1
+    #: one learnable inner learning rate per decoder parameter (Meta-SGD, Li et al. 2017) instead of one scalar
+    meta_sgd: bool = False
     encoder: tuple[int, ...] = (128, 64, 32)
     hypernet: tuple[int, ...] = (32, 64, 128, 256)
 
     def __post_init__(self):
         if self.method not in METHODS:
             raise ConfigError(f"unknown method {self.method!r}: choose one of {', '.join(METHODS)}")
+        if isinstance(self.inner_steps, bool) or not isinstance(self.inner_steps, int) or self.inner_steps < 1:
+            raise ConfigError(f"inner_steps must be a whole number >= 1, got {self.inner_steps}")
         if not (0 < self.inner_lr < float("inf")):
             raise ConfigError(f"inner_lr must be a positive number, got {self.inner_lr}")
         for name in ("encoder", "hypernet"):
@@ -65,7 +79,37 @@ class Support(NamedTuple):
     tau: jax.Array
 
 
+class EndTarget(NamedTuple):
+    """What the task-space term of one task's outer loss needs: the robot's kinematics ``kin`` (KinParams),
+    its normalisation ``home``/``half`` (7,) and the query trajectories' end positions ``ends`` (Q, 3) in metres."""
+
+    kin: object
+    home: jax.Array
+    half: jax.Array
+    ends: jax.Array
+
+
+#: length scale of the task-space term (m): an end-position error of END_SCALE costs as much as a unit of the
+#: normalised trajectory loss
+END_SCALE = 0.01
+
+
+def end_loss(pred, query_weight, target: EndTarget):
+    """Task-space term of the outer loss (beyond the paper): mean_k w_k ||FK(q_k) - p_k||^2 / END_SCALE^2 over the
+    query set, q_k the last command of the predicted trajectory (denormalised), p_k the end position of the
+    demonstration. Meta-training knows each training robot's kinematics (the simulated fleet); adaptation never
+    uses them (the inner step and the support set are as in Eq. 4), so a new robot still needs only its
+    demonstrations. pred (Q, 98), query_weight (Q,)."""
+    from armfleet.robots.kinematics import tool_points
+
+    last = pred.reshape(pred.shape[:-1] + (14, 7))[..., -1, :] * target.half + target.home
+    err = jnp.sum((tool_points(target.kin, last) - target.ends) ** 2, axis=-1) / END_SCALE**2
+    return jnp.sum(err * query_weight) / jnp.maximum(jnp.sum(query_weight), 1.0)
+
+
 def _inner_lr(cfg: MethodConfig) -> dict:
+    if cfg.meta_sgd:
+        return {"inner_lr": jnp.full(n_params(), cfg.inner_lr)}
     return {"inner_lr": jnp.asarray(cfg.inner_lr)}
 
 
@@ -92,12 +136,15 @@ def encode_task(params, support: Support):
     return out[:Z_DIM], out[Z_DIM:]
 
 
-def inner_step(phi, lr, support: Support, first_order: bool = False):
-    """theta = phi - lr * grad_phi L(phi, support); ``first_order`` stops the gradient through grad L."""
-    grad = jax.grad(trajectory_loss)(phi, support.alpha, support.tau)
-    if first_order:
-        grad = jax.lax.stop_gradient(grad)
-    return phi - lr * grad
+def inner_step(phi, lr, support: Support, first_order: bool = False, steps: int = 1):
+    """theta = phi - lr * grad_phi L(phi, support), ``steps`` times; ``lr`` a scalar or one rate per parameter
+    (938,) (Meta-SGD); ``first_order`` stops the gradient through grad L."""
+    for _ in range(steps):
+        grad = jax.grad(trajectory_loss)(phi, support.alpha, support.tau)
+        if first_order:
+            grad = jax.lax.stop_gradient(grad)
+        phi = phi - lr * grad
+    return phi
 
 
 def _generated(params, support: Support, key, cfg=None):
@@ -116,7 +163,7 @@ def _ours_init(key, cfg):
 
 def _ours_adapt(params, support, key, cfg):
     phi, kl = _generated(params, support, key, cfg)
-    return inner_step(phi, params["inner_lr"], support, cfg.first_order), kl
+    return inner_step(phi, params["inner_lr"], support, cfg.first_order, cfg.inner_steps), kl
 
 
 def _maml_init(key, cfg):
@@ -124,7 +171,7 @@ def _maml_init(key, cfg):
 
 
 def _maml_adapt(params, support, key, cfg):
-    return inner_step(params["phi"], params["inner_lr"], support, cfg.first_order), jnp.zeros(())
+    return inner_step(params["phi"], params["inner_lr"], support, cfg.first_order, cfg.inner_steps), jnp.zeros(())
 
 
 def _versa_init(key, cfg):
@@ -152,54 +199,108 @@ def _decoder_predict(params, state, alpha, cfg):
 
 
 def _blr_init(key, cfg):
-    return {**_avi_init(key, cfg),
-            "log_prior_precision": jnp.asarray(0.0), "log_noise": jnp.asarray(-4.0)}
+    return {**_avi_init(key, cfg), "log_ratio": jnp.asarray(0.0), "log_noise": jnp.full(OUT, -4.0)}
 
 
-def blr_posterior(phi, support: Support, log_prior_precision, log_noise):
+def _features(w1, b1, alpha):
+    """[relu(alpha W1 + b1), 1] (..., 9): the decoder's last-layer inputs."""
+    h = jax.nn.relu(alpha @ w1 + b1)
+    return jnp.concatenate([h, jnp.ones(h.shape[:-1] + (1,), h.dtype)], axis=-1)
+
+
+def blr_posterior(phi, support: Support, log_ratio):
     """The exact Gaussian posterior of the decoder's last layer given the support set (method ``blr``).
 
     The decoder is tau = [h(alpha), 1] W, h(alpha) = relu(alpha W1 + b1) (8 features), W = [W2; b2] (9 x 98):
-    linear in W. With the prior W ~ N(W0, (1/lambda) I) per output column, W0 the generated (p_varphi(z))
-    last layer, and the likelihood tau_k ~ N(H_k W, sigma^2 I) of the K support trajectories (H: K x 9),
-    the posterior is Gaussian with the same 9 x 9 precision for every column,
+    linear in W. Output column j has the prior W_j ~ N(W0_j, (sigma_j^2 / rho) I), W0 the generated
+    (p_varphi(z)) last layer, and the likelihood tau_kj ~ N(H_k W_j, sigma_j^2) of the K support trajectories
+    (H: K x 9). Conjugacy gives the posterior W_j ~ N(M_j, sigma_j^2 G^{-1}) with, for every column,
 
-        A = lambda I + H^T H / sigma^2,      M = A^{-1} (lambda W0 + H^T T / sigma^2),
+        G = rho I + H^T H,      M = G^{-1} (rho W0 + H^T T)                         (ridge toward W0)
 
-    i.e. ridge regression toward W0 (Bayesian linear regression). A 9 x 9 solve per task, differentiable:
-    lambda = exp(log_prior_precision) and sigma^2 = exp(log_noise) are meta-learned through it.
-    Returns the posterior mean parameters theta (938,) (W1, b1 as generated, [W2; b2] = M) and A (9, 9).
+    and the predictive tau_j(alpha) ~ N(h(alpha) M_j, sigma_j^2 (1 + h(alpha) G^{-1} h(alpha)^T)).
+    The mean depends on the prior-to-noise ratio rho = exp(log_ratio) only; the noise scales sigma_j (98,)
+    set the spread (:func:`blr_predictive_nll` learns them). A 9 x 9 solve per task, differentiable: rho is
+    meta-learned through it. Returns the posterior mean parameters theta (938,) (W1, b1 as generated,
+    [W2; b2] = M) and G (9, 9).
     """
     from armfleet.models.decoder import HIDDEN, unflatten
 
     w1, b1, w2, b2 = unflatten(phi)
-    h = jax.nn.relu(support.alpha @ w1 + b1)
-    h = jnp.concatenate([h, jnp.ones((h.shape[0], 1), h.dtype)], axis=1)  # (K, 9)
+    h = _features(w1, b1, support.alpha)  # (K, 9)
     w0 = jnp.concatenate([w2, b2[None]], axis=0)  # (9, 98)
-    lam, noise = jnp.exp(log_prior_precision), jnp.exp(log_noise)
-    a = lam * jnp.eye(HIDDEN + 1) + h.T @ h / noise
-    m = jnp.linalg.solve(a, lam * w0 + h.T @ support.tau / noise)
+    rho = jnp.exp(log_ratio)
+    g = rho * jnp.eye(HIDDEN + 1) + h.T @ h
+    m = spd_solve(g, rho * w0 + h.T @ support.tau)
     theta = jnp.concatenate([w1.ravel(), b1, m[:-1].ravel(), m[-1]])
-    return theta, a
+    return theta, g
+
+
+def blr_sample(theta, g, log_noise, key):
+    """One draw of the decoder from the posterior N(M_j, sigma_j^2 G^{-1}) of :func:`blr_posterior`."""
+    from armfleet.models.decoder import HIDDEN, unflatten
+
+    w1, b1, w2, b2 = unflatten(theta)
+    chol = cholesky(g)  # G = L L^T, so L^{-T} eps has covariance G^{-1}
+    eps = jax.random.normal(key, (HIDDEN + 1, OUT), theta.dtype)
+    dw = solve_upper(chol.T, eps) * jnp.exp(0.5 * log_noise)
+    return jnp.concatenate([w1.ravel(), b1, (w2 + dw[:-1]).ravel(), b2 + dw[-1]])
+
+
+def blr_predictive_nll(theta, g, log_noise, support: Support, query: Support, query_weight):
+    """Negative log predictive density of the query under the posterior of :func:`blr_posterior`, per output,
+    up to a constant: mean_kj [r_kj^2 / v_kj + log v_kj] / 2, v_kj = sigma_j^2 (1 + h_k G^{-1} h_k^T).
+    Everything but the noise scales is held fixed (stop_gradient): this term calibrates the spread and leaves
+    the posterior mean to the trajectory loss."""
+    from armfleet.models.decoder import decode, unflatten
+
+    theta, g = jax.lax.stop_gradient(theta), jax.lax.stop_gradient(g)
+    w1, b1, _, _ = unflatten(theta)
+    h = _features(w1, b1, query.alpha)  # (Q, 9)
+    lev = jnp.sum(h * spd_solve(g, h.T).T, axis=-1)  # h G^{-1} h^T (Q,)
+    v = jnp.exp(log_noise)[None] * (1.0 + lev)[:, None]  # (Q, 98)
+    r2 = (decode(theta, query.alpha) - query.tau) ** 2
+    nll = 0.5 * jnp.mean(r2 / v + jnp.log(v), axis=-1)
+    return jnp.sum(nll * query_weight) / jnp.maximum(jnp.sum(query_weight), 1.0)
 
 
 def _blr_adapt(params, support, key, cfg):
-    phi, kl = _generated(params, support, key)
-    theta, _ = blr_posterior(phi, support, params["log_prior_precision"], params["log_noise"])
+    k_z, k_w = jax.random.split(key)
+    phi, kl = _generated(params, support, k_z)
+    theta, g = blr_posterior(phi, support, params["log_ratio"])
     return theta, kl
+
+
+def _blr_sample(params, support, key, cfg):
+    """A sampled policy: z ~ q(z | support), then the decoder ~ the exact posterior given z."""
+    k_z, k_w = jax.random.split(key)
+    phi, kl = _generated(params, support, k_z)
+    theta, g = blr_posterior(phi, support, params["log_ratio"])
+    return blr_sample(theta, g, params["log_noise"], k_w), kl
+
+
+def _blr_aux(params, support, query, query_weight, key, cfg):
+    k_z, _ = jax.random.split(key)
+    phi, _ = _generated(params, support, k_z)
+    theta, g = blr_posterior(phi, support, params["log_ratio"])
+    return blr_predictive_nll(theta, g, params["log_noise"], support, query, query_weight)
 
 
 class Method(NamedTuple):
     """One meta-learner as pure functions (Optax's init/update style): ``init(key, cfg) -> params``,
     ``adapt(params, support, key, cfg) -> (state, kl)``, ``predict(params, state, alpha, cfg) -> tau``.
     ``task_latent``: it encodes the support set into z (Fig. 7, out-of-distribution warnings);
-    ``single_solution``: adapting gives one state whatever the key (MAML), so one sample is enough."""
+    ``single_solution``: adapting gives one state whatever the key (MAML), so one sample is enough;
+    ``sample``: draws one of the sampled policies (default: ``adapt``); ``aux_loss(params, support, query,
+    query_weight, key, cfg)``: a term added to the outer loss (default: none)."""
 
     init: object
     adapt: object
     predict: object
     task_latent: bool
     single_solution: bool
+    sample: object = None
+    aux_loss: object = None
 
 
 #: the registry of meta-learners: the paper's four, and ``blr`` (beyond the paper: a closed-form Bayesian
@@ -209,7 +310,8 @@ REGISTRY: dict[str, Method] = {
     "maml": Method(_maml_init, _maml_adapt, _decoder_predict, task_latent=False, single_solution=True),
     "versa": Method(_versa_init, _versa_adapt, _versa_predict, task_latent=True, single_solution=False),
     "avi": Method(_avi_init, _generated, _decoder_predict, task_latent=True, single_solution=False),
-    "blr": Method(_blr_init, _blr_adapt, _decoder_predict, task_latent=True, single_solution=False),
+    "blr": Method(_blr_init, _blr_adapt, _decoder_predict, task_latent=True, single_solution=False,
+                  sample=_blr_sample, aux_loss=_blr_aux),
 }
 
 
@@ -228,11 +330,20 @@ def predict(params: dict, state: jax.Array, alpha: jax.Array, cfg: MethodConfig)
     return REGISTRY[cfg.method].predict(params, state, alpha, cfg)
 
 
-def task_loss(params, support: Support, query: Support, query_weight, key, cfg: MethodConfig, beta: float):
-    """Outer loss of one task: L(adapted, query) + beta KL (Eq. 4; MAML's Eq. 3 has no KL)."""
+def task_loss(params, support: Support, query: Support, query_weight, key, cfg: MethodConfig, beta: float,
+              end: EndTarget | None = None, end_weight: float = 0.0):
+    """Outer loss of one task: L(adapted, query) + beta KL (Eq. 4; MAML's Eq. 3 has no KL), plus
+    ``end_weight`` x :func:`end_loss` where ``end`` is given (beyond the paper)."""
     state, kl = adapt(params, support, key, cfg)
-    err = jnp.mean((predict(params, state, query.alpha, cfg) - query.tau) ** 2, axis=-1)
-    return jnp.sum(err * query_weight) / jnp.maximum(jnp.sum(query_weight), 1.0) + beta * kl
+    pred = predict(params, state, query.alpha, cfg)
+    err = jnp.mean((pred - query.tau) ** 2, axis=-1)
+    loss = jnp.sum(err * query_weight) / jnp.maximum(jnp.sum(query_weight), 1.0) + beta * kl
+    if end is not None:
+        loss = loss + end_weight * end_loss(pred, query_weight, end)
+    aux = REGISTRY[cfg.method].aux_loss
+    if aux is not None:
+        loss = loss + aux(params, support, query, query_weight, key, cfg)
+    return loss
 
 
 def support_loss(params, state, support: Support, cfg: MethodConfig):
@@ -254,11 +365,13 @@ def adapt_samples(params: dict, support: Support, key: jax.Array, cfg: MethodCon
     """n adapted states (n, ...) and their support losses (n,): the j = 20 sampled policies of Sec. V-C.
     MAML has one solution: n copies of it."""
     keys = jax.random.split(key, n)
-    states, _ = jax.vmap(lambda k: adapt(params, support, k, cfg))(keys)
+    draw = REGISTRY[cfg.method].sample or REGISTRY[cfg.method].adapt
+    states, _ = jax.vmap(lambda k: draw(params, support, k, cfg))(keys)
     losses = jax.vmap(lambda s: support_loss(params, s, support, cfg))(states)
     return states, losses
 
 
-__all__ = ["METHODS", "MethodConfig", "Support", "adapt", "adapt_samples", "encode_task", "init", "inner_step",
+__all__ = ["EndTarget", "END_SCALE", "end_loss",
+           "METHODS", "MethodConfig", "Support", "adapt", "adapt_samples", "encode_task", "init", "inner_step",
            "predict", "predict_many", "support_loss", "task_loss", "trajectory_loss", "REGISTRY", "Method",
-           "blr_posterior", "decode_many"]
+           "blr_posterior", "blr_predictive_nll", "blr_sample", "decode_many"]

@@ -21,18 +21,32 @@ import optax
 
 from armfleet.checkpoint import load_checkpoint, read_config, save_checkpoint
 from armfleet.errors import ConfigError
-from armfleet.meta.methods import SHOTS, MethodConfig, Support, init, task_loss
+from armfleet.meta.methods import SHOTS, EndTarget, MethodConfig, Support, init, task_loss
 
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """The paper's budget (Sec. V-B): Adam 1e-4, 1000 epochs, beta = 5e-3."""
+    """The paper's budget (Sec. V-B): Adam 1e-4, 1000 epochs, beta = 5e-3; beyond the paper, the task-space term
+    of the outer loss with weight 1 (``end_weight``; 0 is the paper's Eq. 4 alone): over 3 training seeds in
+    scenario (b) it took ours from 2.6 to 1.2 cm (the report's ablation section)."""
 
     epochs: int = 1000
     meta_batch: int = 32
     query: int = 50
     learning_rate: float = 1e-4
     beta: float = 5e-3
+    #: weight of the task-space term of the outer loss (beyond the paper; 0: the paper's Eq. 4 alone), see
+    #: :func:`armfleet.meta.methods.end_loss`
+    end_weight: float = 1.0
+    #: draw the meta-batch's robots so that every platform (TaskData.group) is drawn equally often, whatever
+    #: its number of training robots (beyond the paper, which draws robots uniformly; matters in (d))
+    balance_platforms: bool = False
+    #: the learning rate over the training: "constant" (the paper's Adam) or "cosine" (a short linear warm-up
+    #: to ``learning_rate``, then cosine decay to 1% of it at the last step)
+    schedule: str = "constant"
+    #: at most this many steps (None: epochs x steps per epoch, the paper's rule): a fixed budget per training
+    #: whatever the number of training robots, see :func:`epochs_for`
+    max_steps: int | None = None
 
     def __post_init__(self):
         for name in ("epochs", "meta_batch", "query"):
@@ -43,14 +57,49 @@ class TrainConfig:
             raise ConfigError(f"--learning-rate {self.learning_rate} must be a number in (0, 1), e.g. 1e-3")
         if not 0 <= self.beta < float("inf"):
             raise ConfigError(f"beta {self.beta} must be a finite number >= 0")
+        if not 0 <= self.end_weight < float("inf"):
+            raise ConfigError(f"end_weight {self.end_weight} must be a finite number >= 0")
+        if self.schedule not in ("constant", "cosine"):
+            raise ConfigError(f"unknown learning-rate schedule {self.schedule!r}: choose constant or cosine")
+        if self.max_steps is not None and (isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int)
+                                           or self.max_steps < 1):
+            raise ConfigError(f"max_steps {self.max_steps} must be a whole number >= 1 (or None)")
+
+
+def optimizer(cfg: TrainConfig, n_train: int) -> optax.GradientTransformation:
+    """Adam with ``cfg``'s learning rate and schedule for a training on ``n_train`` robots."""
+    if cfg.schedule == "constant":
+        return optax.adam(cfg.learning_rate)
+    total = epochs_for(cfg, n_train) * max(1, n_train // cfg.meta_batch)
+    warmup = max(1, min(200, total // 10))
+    return optax.adam(optax.warmup_cosine_decay_schedule(0.0, cfg.learning_rate, warmup, max(total, warmup + 1),
+                                                         end_value=0.01 * cfg.learning_rate))
+
+
+def epochs_for(cfg: TrainConfig, n_train: int) -> int:
+    """Epochs of a training on ``n_train`` robots: ``cfg.epochs``, or fewer where that would exceed
+    ``cfg.max_steps`` (an epoch is max(1, n_train // meta_batch) steps)."""
+    per_epoch = max(1, n_train // cfg.meta_batch)
+    if cfg.max_steps is None:
+        return cfg.epochs
+    return max(1, min(cfg.epochs, round(cfg.max_steps / per_epoch)))
 
 
 class TaskData(NamedTuple):
-    """Every robot's trajectories: alpha (R, N, 6), tau (R, N, 98), valid (R, N) float (1 valid, 0 not)."""
+    """Every robot's trajectories: alpha (R, N, 6), tau (R, N, 98), valid (R, N) float (1 valid, 0 not);
+    optionally what the task-space term of the outer loss needs (``TrainConfig.end_weight`` > 0): ``kin`` the
+    robots' kinematics (KinParams stacked on R), ``home``/``half`` (R, 7) their normalisation
+    (:mod:`armfleet.models.normalize`), ``ends`` (R, N, 3) the trajectories' end positions (m); ``group`` (R,)
+    each robot's platform index (``TrainConfig.balance_platforms``)."""
 
     alpha: jax.Array
     tau: jax.Array
     valid: jax.Array
+    kin: object = None
+    home: jax.Array | None = None
+    half: jax.Array | None = None
+    ends: jax.Array | None = None
+    group: jax.Array | None = None
 
 
 def sample_tasks(data: TaskData, robot_ids, key, n_query: int):
@@ -60,8 +109,12 @@ def sample_tasks(data: TaskData, robot_ids, key, n_query: int):
         p = data.valid[rid] / jnp.sum(data.valid[rid])
         idx = jax.random.choice(k, data.valid.shape[1], (SHOTS + n_query,), replace=False, p=p)
         s, q = idx[:SHOTS], idx[SHOTS:]
+        robot = None
+        if data.kin is not None:
+            robot = EndTarget(jax.tree_util.tree_map(lambda a: a[rid], data.kin), data.home[rid], data.half[rid],
+                              data.ends[rid, q])
         return (Support(data.alpha[rid, s], data.tau[rid, s]), Support(data.alpha[rid, q], data.tau[rid, q]),
-                data.valid[rid, q])
+                data.valid[rid, q], robot)
 
     return jax.vmap(one)(robot_ids, jax.random.split(key, robot_ids.shape[0]))
 
@@ -74,13 +127,33 @@ def query_size(cfg: TrainConfig, data: TaskData) -> int:
     return n_query
 
 
+def platform_weights(group: jax.Array) -> jax.Array:
+    """Draw probabilities (n,) of n training robots of platforms ``group`` (n,) that give every platform the
+    same share: 1 / (number of platforms x robots of the robot's platform)."""
+    p = 1.0 / jnp.sum(group[:, None] == group[None, :], axis=1)
+    return p / jnp.sum(p)
+
+
 def _loss(params, key, data: TaskData, ids, method: MethodConfig, cfg: TrainConfig, n_query: int):
     k_ids, k_tasks, k_lat = jax.random.split(key, 3)
-    rids = jax.random.choice(k_ids, ids, (cfg.meta_batch,), replace=ids.shape[0] < cfg.meta_batch)
-    support, query, weight = sample_tasks(data, rids, k_tasks, n_query)
+    if cfg.balance_platforms:
+        if data.group is None:
+            raise ConfigError("balance_platforms needs the robots' platforms in the task data (TaskData.group)")
+        rids = jax.random.choice(k_ids, ids, (cfg.meta_batch,), replace=ids.shape[0] < cfg.meta_batch,
+                                 p=platform_weights(data.group[ids]))
+    else:
+        rids = jax.random.choice(k_ids, ids, (cfg.meta_batch,), replace=ids.shape[0] < cfg.meta_batch)
+    support, query, weight, ends = sample_tasks(data, rids, k_tasks, n_query)
     keys = jax.random.split(k_lat, cfg.meta_batch)
-    losses = jax.vmap(task_loss, in_axes=(None, 0, 0, 0, 0, None, None))(
-        params, support, query, weight, keys, method, cfg.beta)
+    if cfg.end_weight > 0:
+        if ends is None:
+            raise ConfigError("end_weight > 0 needs the robots' kinematics in the task data (task_data(..., "
+                              "kinematics=True))")
+        losses = jax.vmap(task_loss, in_axes=(None, 0, 0, 0, 0, None, None, 0, None))(
+            params, support, query, weight, keys, method, cfg.beta, ends, cfg.end_weight)
+    else:
+        losses = jax.vmap(task_loss, in_axes=(None, 0, 0, 0, 0, None, None))(
+            params, support, query, weight, keys, method, cfg.beta)
     return jnp.mean(losses)
 
 
@@ -93,7 +166,7 @@ def train_step_runs(params, opt_state, keys, data: TaskData, ids, *, method: Met
 
     def one(p, s, k, i):
         loss, grads = jax.value_and_grad(_loss)(p, k, data, i, method, cfg, n_query)
-        updates, s = optax.adam(cfg.learning_rate).update(grads, s)
+        updates, s = optimizer(cfg, ids.shape[-1]).update(grads, s, p)
         return optax.apply_updates(p, updates), s, loss
 
     if keys.shape[0] == 1:  # one run: skip the vmap, whose batching of the sampling costs about 25% here
@@ -106,12 +179,12 @@ def train_step_runs(params, opt_state, keys, data: TaskData, ids, *, method: Met
 def make_step(method: MethodConfig, cfg: TrainConfig, data: TaskData, train_ids, *, keys: jax.Array):
     """The training state of S runs (rows of ``train_ids`` (S, n_train), keys (S,)) and its bound step
     ``step(state, key_index) -> (state, losses)``: exactly what :func:`meta_train_runs` executes."""
-    data = TaskData(*(jnp.asarray(a, jnp.float32) for a in data))
+    data = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), data)
     n_query = query_size(cfg, data)
     k_init = jax.vmap(lambda k: jax.random.split(k)[0])(keys)
     k_run = jax.vmap(lambda k: jax.random.split(k)[1])(keys)
     params = jax.vmap(lambda k: init(k, method))(k_init)
-    opt_state = jax.vmap(optax.adam(cfg.learning_rate).init)(params)
+    opt_state = jax.vmap(optimizer(cfg, np.asarray(train_ids).shape[-1]).init)(params)
     ids = jnp.asarray(np.asarray(train_ids))
 
     def step(state, i):
@@ -174,7 +247,8 @@ def meta_train_runs(method: MethodConfig, cfg: TrainConfig, data: TaskData, trai
             if log is not None:
                 log(m)
     i = start * steps_per_epoch
-    for epoch in range(start, cfg.epochs):
+    epochs = epochs_for(cfg, train_ids.shape[1])
+    for epoch in range(start, epochs):
         total = 0.0
         for _ in range(steps_per_epoch):
             state, loss = step(state, i)
@@ -183,7 +257,7 @@ def meta_train_runs(method: MethodConfig, cfg: TrainConfig, data: TaskData, trai
         metrics.append({"epoch": epoch, "loss": (np.asarray(total) / steps_per_epoch).tolist()})
         if log is not None:
             log(metrics[-1])
-        if resume is not None and (epoch + 1) % resume.every == 0 and epoch + 1 < cfg.epochs:
+        if resume is not None and (epoch + 1) % resume.every == 0 and epoch + 1 < epochs:
             resume.save(state, epoch + 1, metrics)
     return state[0]
 

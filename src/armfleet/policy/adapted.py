@@ -25,7 +25,7 @@ from armfleet.meta.latents import consistent_latents
 from armfleet.meta.methods import REGISTRY, MethodConfig, Support, adapt_samples, encode_task, init, predict_many
 from armfleet.models.normalize import denormalize, normalize
 from armfleet.policy.reference import Reference, load_policy, load_vae
-from armfleet.policy.subpolicy import features, init_policy, policy_mean
+from armfleet.policy.subpolicy import goal_latents, init_policy
 from armfleet.robots.robot import Robot
 from armfleet.validate import config_from_dict
 
@@ -46,6 +46,9 @@ class MetaModel:
     policy: dict
     box: tuple[np.ndarray, np.ndarray]
     train_latents: np.ndarray | None
+    #: how its training trajectories were labelled (armfleet.eval.reproduce.LABELS): adaptation labels the
+    #: demonstrations the same way
+    labels: str = "encoder"
 
 
 def _method_config(cfg: dict, source: str) -> MethodConfig:
@@ -65,17 +68,17 @@ def _box(value, source: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def save_model(directory, params, method: MethodConfig, *, vae_dir, policy_dir, targets: dict, train_latents,
-               about: dict, overwrite: bool = False, files: dict | None = None) -> Path:
+               about: dict, overwrite: bool = False, files: dict | None = None, labels: str = "encoder") -> Path:
     """Write a self-contained meta-model directory: the meta-parameters (a ``meta`` checkpoint) with copies of
     its VAE (``vae/``) and sub-policy (``policy/``; ``policy_dir`` None: a model without one, which ``adapt``
     refuses), so the directory works wherever it is copied. ``targets``:
     the workspace box (``center``, ``half_extents``); ``train_latents``: the task latents of the training robots
     (None for MAML); ``about``: ``{"about": {...}}``, what made it (command, commit, training), kept in its
-    config."""
+    config; ``labels``: how its training trajectories got their latents ("encoder" or "policy")."""
     copies = {"vae": vae_dir} if policy_dir is None else {"vae": vae_dir, "policy": policy_dir}
     config = {"method": dataclasses.asdict(method), "vae_dir": "vae",
               "policy_dir": None if policy_dir is None else "policy", "targets": targets,
-              "train_latents": train_latents, **about}
+              "train_latents": train_latents, "labels": labels, **about}
     return save_checkpoint(directory, params, kind="meta", config=config, overwrite=overwrite, files=files,
                            copies=copies)
 
@@ -117,9 +120,12 @@ def load_model(directory: str | Path) -> MetaModel:
     if not isinstance(targets, dict):
         raise FileFormatError(f"{source} has no workspace box: regenerate it")
     box = _box([targets.get("center"), targets.get("half_extents")], source)
+    labels = cfg.get("labels", "encoder")
+    if labels not in ("encoder", "policy"):
+        raise FileFormatError(f"{source} records latent labels {labels!r}, not encoder or policy: regenerate it")
     vae, ref = load_vae(vae_dir)
     policy, _ = load_policy(pol_dir)
-    return MetaModel(method, params, vae, ref, policy, box, train_z)
+    return MetaModel(method, params, vae, ref, policy, box, train_z, labels)
 
 
 def _is_matrix(value) -> bool:
@@ -141,6 +147,8 @@ def adapt_robot(model: MetaModel, robot: Robot, joints, ends, *, key: jax.Array,
     truth). Returns (states, summary, robot): the robot that predicts as the demonstrations show, the description
     with its tool point calibrated where the measured ends disagree with its FK (armfleet.robots.calibrate)."""
     alpha, match = consistent_latents(ends, model.ref.end_positions, model.ref.tau, model.vae)
+    if model.labels == "policy":  # the model was trained on alpha' = pi(end position)
+        alpha = goal_latents(model.policy, ends, model.box)
     if match.max() > MATCH_WARNING_M:
         warnings.warn(f"demonstration {int(np.argmax(match))} ends {match.max() * 100:.1f} cm from every reference "
                       "trajectory: it lies outside the workspace the model was trained on", stacklevel=2)
@@ -232,9 +240,7 @@ def _calibrated(robot: Robot, q_end, ends) -> tuple[Robot, dict | None]:
 
 def _commands(params, method: MethodConfig, policy: dict, box, states, robot, goals) -> np.ndarray:
     """Joint commands (S, G, 14, 7) of S adapted states for goals (G, 3): goal -> sub-policy mean -> decoder."""
-    center, half = (jnp.asarray(b, jnp.float32) for b in box)
-    alpha = np.asarray(policy_mean(policy, features(jnp.asarray(goals, jnp.float32), center, half)))
-    return denormalize(robot, predict_many(params, states, alpha, method))
+    return denormalize(robot, predict_many(params, states, goal_latents(policy, goals, box), method))
 
 
 def save_adapted(directory, model: MetaModel, robot: Robot, states, summary: dict, *,

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from armfleet.models.decoder import ALPHA_DIM
 from armfleet.models.mlp import init_mlp, mlp
@@ -25,6 +26,13 @@ def features(goal: jax.Array, center: jax.Array, half: jax.Array) -> jax.Array:
 
 def policy_mean(params: dict, feats: jax.Array) -> jax.Array:
     return mlp(params["mean"], feats)
+
+
+def goal_latents(params: dict, goals, box) -> np.ndarray:
+    """The action latents alpha = mean of pi(alpha | goal) (..., 6) for goal positions (..., 3) in metres,
+    ``box`` = (center (3,), half_extents (3,)) of the workspace: the first stage of every rollout."""
+    center, half = (jnp.asarray(b, jnp.float32) for b in box)
+    return np.asarray(policy_mean(params, features(jnp.asarray(goals, jnp.float32), center, half)))
 
 
 def log_prob(params: dict, feats: jax.Array, alpha: jax.Array) -> jax.Array:
