@@ -57,9 +57,10 @@ class Reproduce:
     """override the weight of the task-space term of the meta-training loss (0: the paper's Eq. 4 alone)"""
     seed: int = 0
     """seed of the dataset, the trainings, the demonstrations and the samples"""
-    seeds: int = 1
-    """training seeds: every scenario x method is trained and evaluated this many times (other initialisations,
-    demonstrations and samples; same data, VAE and sub-policy) and reported with its interval across seeds"""
+    seeds: Annotated[int | None, tyro.conf.arg(metavar="INT")] = None
+    """training seeds (default: the preset's, 3 for paper and 1 for quick): every scenario x method is trained and
+    evaluated this many times (other initialisations, demonstrations and samples; same data, VAE and sub-policy)
+    and reported with its interval across seeds"""
     overwrite: bool = False
     """start afresh in a run directory that holds a run of another config"""
     executor: Literal["local", "ray"] = "local"
@@ -77,7 +78,9 @@ class Reproduce:
             data = dataclasses.replace(data, per_platform=self.per_platform)
         if self.targets is not None:
             data = dataclasses.replace(data, targets=TargetConfig(count=self.targets))
-        changes = {"data": data, "seed": self.seed, "seeds": self.seeds}
+        changes = {"data": data, "seed": self.seed}
+        if self.seeds is not None:
+            changes["seeds"] = self.seeds
         train = cfg.train
         if self.epochs is not None:
             train = dataclasses.replace(train, epochs=self.epochs)

@@ -85,7 +85,7 @@ VARIANTS: dict[str, Variant] = {
     "ours-3-steps": Variant("ours", "3 inner gradient steps instead of 1", method=(("inner_steps", 3),)),
 }
 #: the ablation of the paper preset (the rows that fit its time budget)
-PAPER_ABLATION = ("ours-paper", "ours-policy-labels", "ours-end-0.1", "ours-3000-steps")
+PAPER_ABLATION = ("ours-paper", "ours-policy-labels", "ours-3000-steps")
 #: the output kind of a run directory (armfleet.io)
 RUN_KIND = "reproduce-run"
 #: named stream of the training seeds: seed k > 0 uses fold_in(run key, SEED_STREAM + k)
@@ -153,10 +153,11 @@ PRESETS = {
     # deviation: Adam 1e-3, not 1e-4 (at 1e-4 the training-query loss of scenario (b) was still falling at epoch
     # 1000: 0.0307 against 0.0235 at 1e-3; chosen on the training loss only, never on test robots)
     # Beyond the paper, measured in scenario (b) over 3 training seeds (the ablation section of the report): the
-    # task-space term of the outer loss (end_weight 1, TrainConfig's default). For time on 2 cores, c and d train
-    # 3,000 steps (333 epochs) instead of 1000 epochs, the same for every method.
+    # task-space term of the outer loss (end_weight 1, TrainConfig's default). 3 training seeds. For time on 2
+    # cores, c and d train 1,000 steps (111 epochs) instead of 1000 epochs, the same for every method: 12
+    # trainings per method and seed there, 3/4 of the compute at the paper's budget.
     "paper": ReproduceConfig(train=TrainConfig(learning_rate=1e-3), methods=(*PAPER_METHODS, "blr"),
-                             transfer_max_steps=3000, ablation=PAPER_ABLATION),
+                             transfer_max_steps=1000, ablation=PAPER_ABLATION, seeds=3),
     # under 3 minutes on 2 cores: 4 x 24 robots (d20 needs 20 besides the novel ones), 60 targets, 500 extra
     # reference targets, 150 epochs at meta-batch 8 and learning rate 1e-3, 2 novel robots per platform: a
     # smoke run of the whole protocol, far too short a training for the paper's numbers
