@@ -66,21 +66,26 @@ def test_tiny_preset_end_to_end(tmp_path):
                 assert label[0] in "YKFB" and label[1:].isdigit()
                 lo, hi = robot["ci95_cm"]
                 assert lo <= robot["mean_cm"] <= hi
-            if method == "maml":  # one solution: zero-width interval
+            if method == "maml":  # one solution: zero-width interval, no predictive region
                 assert all(r["ci95_cm"][0] == r["ci95_cm"][1] for r in res["per_robot"].values())
+                assert res["coverage90"] is None
+            if method in ("ours", "versa", "avi"):  # 20 sampled policies: a share of goals, and the motion's shape
+                assert 0 <= res["coverage90"] <= 1 and res["demo_cm"] > 0 and res["joint_rms_deg"] > 0
     for name in ("scenario_a", "scenario_b", "scenario_c", "scenario_d10", "scenario_d20", "latents",
                  "training_curves"):
         png = out / "figures" / f"{name}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     report = (out / "report.md").read_text()
     assert "figures/scenario_a.png" in report and "ours" in report
+    assert "## Calibration of the uncertainty" in report and "smoke run" in report
     assert "run: " not in run.stdout  # progress goes to stderr, results to stdout
     assert "mean reaching error" in run.stdout
 
 
 def test_interrupted_run_resumes_without_redoing_units(tmp_path):
     out = tmp_path / "run"
-    args = [ARMFLEET, "reproduce", "--out", str(out), *TINY, "--scenarios", "a,b", "--methods", "ours,maml"]
+    args = [ARMFLEET, "reproduce", "--out", str(out), *TINY, "--scenarios", "a,b", "--methods", "ours,maml",
+            "--ablation", "ours-paper"]
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     first = out / "units" / "a" / "ours" / "seed-0" / "eval.json"
     assert sigkill_when(proc, first, poll=0.2), "the first unit never finished"
@@ -92,5 +97,9 @@ def test_interrupted_run_resumes_without_redoing_units(tmp_path):
     assert first.stat().st_mtime_ns == stamp
     assert (out / "data" / "manifest.json").stat().st_mtime_ns == data_stamp
     assert "a/ours/seed-0: done, skipped" in rerun.stderr and "dataset: done, skipped" in rerun.stderr
-    assert json.loads((out / "results.json").read_text())["scenarios"]["b"]["methods"]["maml"]["mean_cm"] > 0
+    results = json.loads((out / "results.json").read_text())
+    assert results["scenarios"]["b"]["methods"]["maml"]["mean_cm"] > 0
+    # the ablation row: ours under the paper's protocol, trained in (b) beside the run's ours
+    assert results["ablation"]["ours-paper"]["mean_cm"] > 0 and (out / "units" / "b" / "ours-paper").is_dir()
+    assert "## Ablation" in (out / "report.md").read_text()
     assert not list(out.rglob(".*.tmp")) and not list(out.rglob(".model.*"))

@@ -136,6 +136,29 @@ def _cell(mean: float, ci) -> str:
     return f"{mean:.2f}" if hi - lo < 0.005 else f"{mean:.2f} [{lo:.2f}, {hi:.2f}]"
 
 
+def _protocol(cfg: dict) -> str:
+    """What this run's protocol changes from the paper's (Sec. V-B), in words."""
+    train = cfg["train"]
+    parts = []
+    if train.get("end_weight", 0) > 0:
+        parts.append(f"the meta-training loss of every method adds a task-space term (weight {train['end_weight']:g}): "
+                     "the squared miss of each query trajectory's end position through the training robot's forward "
+                     "kinematics, in units of 1 cm; adaptation to a novel robot still uses only its 5 "
+                     "demonstrations (`ours-paper` in the ablation is the paper's loss alone)")
+    if cfg.get("labels") == "policy":
+        parts.append("trajectories are labelled with alpha' = pi(end position) instead of the encoder's latents")
+    if train.get("learning_rate") != 1e-4:
+        parts.append(f"Adam at {train['learning_rate']:g} instead of 1e-4 (chosen on the training loss of (b))")
+    if train.get("max_steps"):
+        parts.append(f"at most {train['max_steps']} steps per training")
+    if cfg.get("transfer_max_steps"):
+        parts.append(f"scenarios c and d train {cfg['transfer_max_steps']} steps instead of "
+                     f"{train['epochs']} epochs (time on 2 cores), the same for every method")
+    if not parts:
+        return "Protocol: the paper's (Sec. V-B)."
+    return "Protocol, where it differs from the paper's (Sec. V-B): " + "; ".join(parts) + "."
+
+
 def coverage_section(results: dict) -> list[str]:
     """Calibration of the uncertainty: per method and scenario, the share of held-out goals inside the 90%
     predictive region of its sampled policies' executed end positions (armfleet.eval.metrics.coverage90)."""
@@ -211,10 +234,14 @@ def write_report(out: Path, results: dict, raw: dict) -> None:
            "no-adaptation, the oracle and calibrated IK give one solution (no interval). The lowest mean of the "
            "meta-learners is in bold.", "",
            "No adaptation drives every robot with the reference robot's own decoder (the nominal YuMi's), so it is "
-           "close to right on YuMi variants and far off on the other platforms; the oracle is a decoder fitted to "
-           "all of the test robot's trajectories; calibrated_ik is not a learned policy but the engineer's "
+           "close to right on YuMi variants and far off on the other platforms. The oracle is a decoder of the same "
+           "938 parameters fitted to all of the test robot's trajectories, to convergence (Adam on a cosine "
+           "schedule, early stopping on a held-out fifth of them), labelled with the latents it is driven by at run "
+           "time (alpha' = pi(end position)) and with the task-space term on the test robot's own kinematics: the "
+           "best reaching a decoder of this size gives. calibrated_ik is not a learned policy but the engineer's "
            "reference: the platform's nominal URDF with its 8 link scales fitted by least squares to the end "
            "positions of the same 5 demonstrations, then IK on it to each goal, executed on the test robot.", "",
+           _protocol(cfg), "",
            f"Reference sub-policy (EM) error on the reference robot: {results['policy_reference_error_cm']:.3f} cm. "
            "Each training trajectory is labelled with the action latent of the reference trajectory whose end point "
            f"is nearest (Sec. IV-D); those end points were on average {1000 * results['match_distance_m']['mean']:.1f}"

@@ -156,8 +156,10 @@ PRESETS = {
     # task-space term of the outer loss (end_weight 1, TrainConfig's default). 3 training seeds. For time on 2
     # cores, c and d train 1,000 steps (111 epochs) instead of 1000 epochs, the same for every method: 12
     # trainings per method and seed there, 3/4 of the compute at the paper's budget.
+    # (d) is run with 20 robots of the held-out platform (d20); --scenarios a,b,c,d10,d20 adds d10.
     "paper": ReproduceConfig(train=TrainConfig(learning_rate=1e-3), methods=(*PAPER_METHODS, "blr"),
-                             transfer_max_steps=1000, ablation=PAPER_ABLATION, seeds=3),
+                             scenarios=("a", "b", "c", "d20"), transfer_max_steps=1000, ablation=PAPER_ABLATION,
+                             seeds=3),
     # under 3 minutes on 2 cores: 4 x 24 robots (d20 needs 20 besides the novel ones), 60 targets, 500 extra
     # reference targets, 150 epochs at meta-batch 8 and learning rate 1e-3, 2 novel robots per platform: a
     # smoke run of the whole protocol, far too short a training for the paper's numbers
