@@ -4,8 +4,9 @@ Three arms, each a URDF: the official Panda with its links scaled (upper arm +6%
 official Kinova Gen3 scaled likewise, and the UFactory xArm7 (another maker, not in the training fleet). For each:
 5 demonstrations from the arm's home to goals in the model's workspace (joint targets by pinocchio's damped least
 squares, minimum-jerk profiles, end positions by pinocchio's FK), ``adapt_robot``, then ``plan_actions`` for 40
-held-out goals, and the reach of the written commands by pinocchio's FK. Repeated over ``--draws`` draws of the
-demonstrations (the model is fixed: the spread is over demonstration sets, not trainings).
+held-out goals, and the reach of the written commands by pinocchio's FK: the adapted policy's own commands
+(``refine=False``) and act's default, whose end refinement uses the robot description. Repeated over ``--draws``
+draws of the demonstrations (the model is fixed: the spread is over demonstration sets, not trainings).
 
 Usage: python benchmarks/own_robots.py [--model paper-b-ours] [--draws 3]
 """
@@ -92,7 +93,7 @@ def main():
     goals = center + np.array(jax.random.uniform(jax.random.PRNGKey(100), (40, 3), minval=-1, maxval=1)) * half
     with tempfile.TemporaryDirectory() as tmp:
         for label, robot, arm in arms(Path(tmp)):
-            reach, refused = [], []
+            reach, refined, refused = [], [], []
             for draw in range(args.draws):
                 key = jax.random.PRNGKey(draw)
                 demo_goals = center + np.array(jax.random.uniform(key, (5, 3), minval=-1, maxval=1)) * half * 0.8
@@ -101,14 +102,16 @@ def main():
                 ends = np.stack([arm.fk(d[-1]) for d in demos])
                 states, summary, fitted = adapt_robot(model, robot, demos, ends, key=key)
                 policy = AdaptedPolicy(fitted, model.method, model.params, states, model.policy, model.box)
-                plan = plan_actions(policy, goals, ActConfig(max_error=10.0))
-                reached = np.stack([arm.fk(c[-1]) for c in plan.commands])
-                reach.append(np.linalg.norm(reached - goals, axis=-1).mean())
+                for out, refine in ((reach, False), (refined, True)):
+                    plan = plan_actions(policy, goals, ActConfig(max_error=10.0, refine=refine))
+                    reached = np.stack([arm.fk(c[-1]) for c in plan.commands])
+                    out.append(np.linalg.norm(reached - goals, axis=-1).mean())
                 refused.append(len(plan_actions(policy, goals).refused))  # act's default checks
-            reach = 100 * np.array(reach)
-            print(f"{label}: reach {reach.mean():.2f} cm mean over {args.draws} draws of 5 demonstrations "
-                  f"(draws {' / '.join(f'{r:.2f}' for r in reach)}), 40 held-out goals measured by pinocchio; "
-                  f"act's checks would refuse {' / '.join(map(str, refused))} of them")
+            reach, refined = 100 * np.array(reach), 100 * np.array(refined)
+            print(f"{label}: the adapted policy reaches {reach.mean():.2f} cm mean over {args.draws} draws of 5 "
+                  f"demonstrations (draws {' / '.join(f'{r:.2f}' for r in reach)}), 40 held-out goals measured by "
+                  f"pinocchio; with act's end refinement {refined.mean():.3f} cm; act's default checks refuse "
+                  f"{' / '.join(map(str, refused))} of the 40 (refined)")
 
 
 if __name__ == "__main__":

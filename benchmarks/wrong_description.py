@@ -31,7 +31,7 @@ def main():
     goals = center + np.array(jax.random.uniform(jax.random.PRNGKey(100), (40, 3), minval=-1, maxval=1)) * half
     q_nominal, _ = solve_ik([nominal], goals, key=jax.random.PRNGKey(0))
     ik_nominal = np.linalg.norm(real.fk(q_nominal[0]) - goals, axis=-1).mean()
-    adapted, calibrated_ik = [], []
+    adapted, refined, calibrated_ik = [], [], []
     for draw in range(args.draws):
         key = jax.random.PRNGKey(draw)
         demo_goals = center + np.array(jax.random.uniform(key, (5, 3), minval=-1, maxval=1)) * half * 0.8
@@ -41,16 +41,20 @@ def main():
         demos = np.stack([real.home + s * (q - real.home) for q in q_real[0]])
         states, summary, robot = adapt_robot(model, nominal, demos, real.fk(demos[:, -1]), key=key)
         policy = AdaptedPolicy(robot, model.method, model.params, states, model.policy, model.box)
-        plan = plan_actions(policy, goals, ActConfig(max_error=10.0))
+        plan = plan_actions(policy, goals, ActConfig(max_error=10.0, refine=False))
         reach = np.linalg.norm(real.fk(plan.commands[:, -1]) - goals, axis=-1)
         adapted.append(reach.mean())
+        plan_refined = plan_actions(policy, goals, ActConfig(max_error=10.0))  # act's default: end refinement
+        refined.append(np.linalg.norm(real.fk(plan_refined.commands[:, -1]) - goals, axis=-1).mean())
         # the engineer's reference: the same 5 measured end positions calibrate the tool point, then IK
         q_cal, _ = solve_ik([robot], goals, key=key)
         calibrated_ik.append(np.linalg.norm(real.fk(q_cal[0]) - goals, axis=-1).mean())
-        print(f"draw {draw}: adapted {100 * reach.mean():.2f} cm, IK on the calibrated description "
+        print(f"draw {draw}: adapted {100 * reach.mean():.2f} cm, refined {100 * refined[-1]:.2f} cm, IK on the "
+              f"calibrated description "
               f"{100 * calibrated_ik[-1]:.2f} cm (tool offset found "
               f"{np.round(summary['description']['tool_offset_m'], 4).tolist()} m), refused {len(plan.refused)}")
-    for name, v in (("adapted", adapted), ("IK on the tool-calibrated description", calibrated_ik)):
+    for name, v in (("adapted policy", adapted), ("adapted policy with act's end refinement", refined),
+                    ("IK on the tool-calibrated description", calibrated_ik)):
         v = np.array(v)
         print(f"true reach, mean over 40 goals: {name} {100 * v.mean():.2f} cm (draws {100 * v.min():.2f} .. "
               f"{100 * v.max():.2f})")

@@ -92,3 +92,20 @@ def test_partial_output_names_the_goals(policy, tmp_path):
         joints, duration = read_trajectories(tmp_path / f"t{suffix}")
         np.testing.assert_allclose(joints, plan.commands[[0, 2]], atol=1e-9)
         assert duration == pytest.approx(5.0)
+
+
+def test_refinement_bends_the_end_onto_the_goal_and_keeps_the_motion(policy):
+    """refine_commands moves the last command onto the goal on the robot model (reachable goals inside the
+    workspace: to a micrometre), by a smooth minimum-jerk ramp: the first command moves under 1% of the last one's
+    correction, and the refined commands equal the unrefined ones with refine=False."""
+    from armfleet.policy.act import refine_commands
+
+    goals = np.array([[0.45, 0.0, 0.25], [0.52, -0.08, 0.2], [0.38, 0.1, 0.3]])
+    raw = plan_actions(policy, goals, ActConfig(max_error=1.0, refine=False))
+    np.testing.assert_allclose(raw.commands, policy.commands(goals))
+    refined = refine_commands(policy.robot, raw.commands, goals)
+    np.testing.assert_allclose(policy.robot.fk(refined[:, -1]), goals, atol=1e-6)
+    moved = np.abs(refined - raw.commands).max(axis=-1)  # (G, 14)
+    assert np.all(moved[:, 0] <= 0.01 * moved[:, -1] + 1e-12) and np.all(np.diff(moved, axis=1) >= -1e-12)
+    plan = plan_actions(policy, goals, ActConfig(max_error=0.001))
+    assert len(plan.accepted) == 3 and plan.error.max() < 1e-6

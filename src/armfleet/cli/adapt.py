@@ -152,6 +152,9 @@ class Act:
     """seconds from home to the last command, in (0, 3600]"""
     clip: bool = False
     """clip commands beyond the position limits (and mark them) instead of refusing"""
+    refine: bool = True
+    """bend each trajectory smoothly so that its end reaches the goal on the robot model (the description, with its
+    tool point calibrated from the demonstrations); --no-refine writes the decoder's commands as they are"""
     max_error_cm: float = 3.0
     """refuse a trajectory whose predicted end position misses its goal by more than this (cm)"""
     partial: bool = False
@@ -163,7 +166,8 @@ class Act:
         from armfleet.policy.act import ActConfig, format_point, plan_actions
         from armfleet.policy.adapted import load_adapted
 
-        cfg = ActConfig(duration=self.duration, clip=self.clip, max_error=self.max_error_cm / 100)
+        cfg = ActConfig(duration=self.duration, clip=self.clip, max_error=self.max_error_cm / 100,
+                        refine=self.refine)
         check_format(self.out)
         check_file(self.out, overwrite=self.overwrite)
         policy = load_adapted(self.policy)

@@ -26,9 +26,10 @@ class Reproduce:
     out: Path
     """the run directory: new, or an earlier run of the same options, which resumes where it stopped"""
     preset: Literal["quick", "paper"] = "quick"
-    """quick: a smoke run of the whole protocol at reduced size (4 x 24 robots, 150 epochs; about 5 min on 2 cores;
-    its numbers say nothing about the method); paper: the paper's sizes (400 robots, 200 targets, 1000 epochs;
-    about 20 min)"""
+    """quick: a smoke run of the whole protocol at reduced size (4 x 24 robots, 150 epochs, one training seed; a few
+    minutes on 2 cores; its numbers say nothing about the method); paper: the paper's sizes (400 robots, 200
+    targets, 1000 epochs; 3 training seeds, scenarios a, b, c, d20, the ablation; about 60 min on 2 cores, see
+    results/paper/report.md)"""
     per_platform: Annotated[int | None, tyro.conf.arg(metavar="INT")] = None
     """override the preset's robots per platform"""
     targets: Annotated[int | None, tyro.conf.arg(metavar="INT")] = None

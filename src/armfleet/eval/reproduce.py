@@ -133,6 +133,9 @@ class ReproduceConfig:
                 raise ConfigError(f"unknown scenario {s!r}: choose from {', '.join(SCENARIOS)}")
         if self.shots != 5:
             raise ConfigError("the meta-learners' encoder takes exactly 5 demonstrations (shots = 5)")
+        if self.transfer_max_steps is not None and (isinstance(self.transfer_max_steps, bool) or not isinstance(
+                self.transfer_max_steps, int) or self.transfer_max_steps < 1):
+            raise ConfigError(f"transfer_max_steps {self.transfer_max_steps} must be a whole number >= 1 (or None)")
         if self.labels not in LABELS:
             raise ConfigError(f"unknown latent labels {self.labels!r}: choose from {', '.join(LABELS)}")
         if isinstance(self.seeds, bool) or not isinstance(self.seeds, int) or self.seeds < 1:
@@ -154,13 +157,13 @@ PRESETS = {
     # 1000: 0.0307 against 0.0235 at 1e-3; chosen on the training loss only, never on test robots)
     # Beyond the paper, measured in scenario (b) over 3 training seeds (the ablation section of the report): the
     # task-space term of the outer loss (end_weight 1, TrainConfig's default). 3 training seeds. For time on 2
-    # cores, c and d train 1,000 steps (111 epochs) instead of 1000 epochs, the same for every method: 12
-    # trainings per method and seed there, 3/4 of the compute at the paper's budget.
-    # (d) is run with 20 robots of the held-out platform (d20); --scenarios a,b,c,d10,d20 adds d10.
+    # cores (about an hour as it is), c and d train 1,000 steps (111 epochs) instead of 1000 epochs, the same for
+    # every method (they are 12 trainings per method and seed), and (d) is run with 20 robots of the held-out
+    # platform (d20); --scenarios a,b,c,d10,d20 adds d10.
     "paper": ReproduceConfig(train=TrainConfig(learning_rate=1e-3), methods=(*PAPER_METHODS, "blr"),
                              scenarios=("a", "b", "c", "d20"), transfer_max_steps=1000, ablation=PAPER_ABLATION,
                              seeds=3),
-    # under 3 minutes on 2 cores: 4 x 24 robots (d20 needs 20 besides the novel ones), 60 targets, 500 extra
+    # a few minutes on 2 cores: 4 x 24 robots (d20 needs 20 besides the novel ones), 60 targets, 500 extra
     # reference targets, 150 epochs at meta-batch 8 and learning rate 1e-3, 2 novel robots per platform: a
     # smoke run of the whole protocol, far too short a training for the paper's numbers
     "quick": ReproduceConfig(

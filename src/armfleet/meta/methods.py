@@ -265,9 +265,10 @@ def blr_predictive_nll(theta, g, log_noise, support: Support, query: Support, qu
 
 
 def _blr_adapt(params, support, key, cfg):
-    k_z, k_w = jax.random.split(key)
+    """The posterior mean given z ~ q(z | support) (the key's first half, as in :func:`_blr_sample`)."""
+    k_z, _ = jax.random.split(key)
     phi, kl = _generated(params, support, k_z)
-    theta, g = blr_posterior(phi, support, params["log_ratio"])
+    theta, _ = blr_posterior(phi, support, params["log_ratio"])
     return theta, kl
 
 

@@ -28,7 +28,7 @@ from armfleet.meta.methods import SHOTS, EndTarget, MethodConfig, Support, init,
 class TrainConfig:
     """The paper's budget (Sec. V-B): Adam 1e-4, 1000 epochs, beta = 5e-3; beyond the paper, the task-space term
     of the outer loss with weight 1 (``end_weight``; 0 is the paper's Eq. 4 alone): over 3 training seeds in
-    scenario (b) it took ours from 2.6 to 1.2 cm (the report's ablation section)."""
+    scenario (b) it took ours from 2.54 to 1.23 cm (results/paper, the ablation section)."""
 
     epochs: int = 1000
     meta_batch: int = 32

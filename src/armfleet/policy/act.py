@@ -1,7 +1,12 @@
 """Acting with an adapted policy: goals in, checked joint trajectories out (``armfleet act``).
 
 For every goal (G, 3) the policy gives 14 joint commands (goal -> sub-policy mean -> kept decoder ->
-denormalised radians). With ``clip`` the commands are clipped to the position limits, as a position controller
+denormalised radians). With ``refine`` (the default; beyond the paper) each trajectory is then bent, smoothly
+over its 14 commands, so that its last command reaches the goal on the adapted policy's robot (the description,
+with its tool point calibrated where the demonstrations showed it wrong): :func:`refine_commands`, a few damped
+least-squares steps from the decoder's own last posture. The learned motion keeps its shape (the correction is a
+few millimetres to centimetres at the tool); its end is as accurate as the robot model, not as the 938-parameter
+decoder. With ``clip`` the commands are clipped to the position limits, as a position controller
 would (and marked). Each trajectory is then refused, with its reason, when
 
 1. a command is not finite or beyond +-2 pi: the goal lies far outside what the model knows;
@@ -30,26 +35,29 @@ from armfleet.errors import ConfigError
 from armfleet.planning.collision import collision_model
 from armfleet.planning.trajectory import check_commands
 from armfleet.robots.ik import IKConfig, solve_ik
-from armfleet.robots.kinematics import chain_frames
+from armfleet.robots.kinematics import chain_frames, jacobian_from_frames
 from armfleet.validate import RADIAN_BOUND
 
 #: the longest motion act plans (s): 14 commands over more than an hour is no reaching motion
 MAX_DURATION = 3600.0
 #: collision-check samples per command interval (the executed motion is linear between commands)
 DENSE = 32
-#: default accuracy threshold (m): the shipped model reaches its run's novel robots to 1.6 cm on average, and
-#: other training seeds of the same protocol to 2.7 and 5.3 cm (README, Results)
+#: default accuracy threshold (m) of the predicted reach: with the end refinement a reachable goal is met on the
+#: robot model to a micrometre; without it the shipped model reaches its run's novel robots to about 1.4 cm on
+#: average (README, Results), so a miss above 3 cm means a goal or robot the model does not know
 MAX_ERROR = 0.03
 
 
 @dataclasses.dataclass(frozen=True)
 class ActConfig:
     """duration: seconds from home to the last command; clip: clip position-limit violations instead of refusing;
-    max_error: the largest predicted miss (m) of an accepted trajectory."""
+    max_error: the largest predicted miss (m) of an accepted trajectory; refine: bend each trajectory so that its
+    end reaches the goal on the robot model (:func:`refine_commands`)."""
 
     duration: float = 5.0
     clip: bool = False
     max_error: float = MAX_ERROR
+    refine: bool = True
 
     def __post_init__(self):
         if not (isinstance(self.duration, int | float) and math.isfinite(self.duration)
@@ -98,10 +106,39 @@ def plan_actions(policy, goals, cfg: ActConfig = ActConfig()) -> ActPlan:
         return _plan(policy, np.asarray(goals, np.float64), cfg)
 
 
+#: damped least-squares steps and damping (m^2) of :func:`refine_commands`
+REFINE_STEPS, REFINE_DAMPING = 20, 1e-4
+
+
+def refine_commands(robot, commands, goals, *, steps: int = REFINE_STEPS) -> np.ndarray:
+    """Commands (G, 14, 7) bent so that the last one reaches ``goals`` (G, 3) on ``robot``.
+
+    The last posture q_13 goes to q* by damped least squares on the robot's position Jacobian, from q_13 itself
+    (dq = J^T (J J^T + lambda I)^-1 e, clipped to the limits, ``steps`` times); the whole trajectory then moves by
+    w_k (q* - q_13) with w_k = s(t_k), s the minimum-jerk profile over the command times t_k = (k + 1) / 14, so
+    the first command barely moves and the motion stays smooth. A goal the posture cannot reach moves it only as
+    far as it gets; the checks after this decide."""
+    commands = np.array(commands, np.float64)
+    q = commands[:, -1].copy()
+    params = robot.kin_params()
+    for _ in range(steps):
+        frames = chain_frames(params, q)
+        err = goals - frames.points[..., -1, :]
+        jac = jacobian_from_frames(frames)  # (G, 3, 7)
+        jjt = jac @ np.swapaxes(jac, -1, -2) + REFINE_DAMPING * np.eye(3)
+        q = np.clip(q + np.einsum("gji,gj->gi", jac, np.linalg.solve(jjt, err[..., None])[..., 0]),
+                    robot.lower, robot.upper)
+    t = np.arange(1, commands.shape[1] + 1) / commands.shape[1]
+    w = t**3 * (10 - 15 * t + 6 * t * t)
+    return commands + w[None, :, None] * (q - commands[:, -1])[:, None, :]
+
+
 def _plan(policy, goals: np.ndarray, cfg: ActConfig) -> ActPlan:
     robot = policy.robot
     commands = np.asarray(policy.commands(goals), np.float64)
     usable = np.all(np.isfinite(commands) & (np.abs(commands) <= RADIAN_BOUND), axis=(1, 2))
+    if cfg.refine and usable.any():
+        commands[usable] = refine_commands(robot, commands[usable], goals[usable])
     clipped = np.zeros(len(goals), bool)
     if cfg.clip:
         before = commands
