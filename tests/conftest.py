@@ -44,13 +44,15 @@ def sigkill_when(proc: subprocess.Popen, path: Path, *, seconds: float = 300, po
 @pytest.fixture(scope="session")
 def trained_model(tmp_path_factory):
     """A small meta-model from the CLI: 20 YuMi and 20 Panda variants x 100 targets, VAE, EM sub-policy, ours
-    (1000 epochs at meta-batch 8). Shared by the adaptation, act and bad-input tests."""
+    (1000 epochs at meta-batch 8, the paper's loss: ``--end-weight 0``, on which test_adapt's thresholds were
+    measured over 5 trainings). Shared by the adaptation, act and bad-input tests."""
     d = tmp_path_factory.mktemp("model")
     run_cli("generate", "--out", d / "data", "--platforms", "yumi,panda", "--per-platform", "20", "--targets", "100")
     run_cli("train-vae", "--data", d / "data", "--out", d / "vae")
     run_cli("train-policy", "--data", d / "data", "--vae", d / "vae", "--out", d / "policy")
     run_cli("meta-train", "--method", "ours", "--data", d / "data", "--vae", d / "vae", "--policy", d / "policy",
-            "--out", d / "ours", "--epochs", "1000", "--meta-batch", "8", "--learning-rate", "1e-3")
+            "--out", d / "ours", "--epochs", "1000", "--meta-batch", "8", "--learning-rate", "1e-3",
+            "--end-weight", "0")  # the paper's loss, on which test_adapt's thresholds were measured
     return d
 
 
