@@ -280,11 +280,15 @@ def _blr_sample(params, support, key, cfg):
     return blr_sample(theta, g, params["log_noise"], k_w), kl
 
 
-def _blr_aux(params, support, query, query_weight, key, cfg):
-    k_z, _ = jax.random.split(key)
-    phi, _ = _generated(params, support, k_z)
-    theta, g = blr_posterior(phi, support, params["log_ratio"])
-    return blr_predictive_nll(theta, g, params["log_noise"], support, query, query_weight)
+def _blr_aux(params, state, support, query, query_weight, cfg):
+    """The predictive NLL of the adapted posterior mean ``state``; its Gram matrix is rebuilt from the state's own
+    first layer (the generated one) and the support set: no second pass through the encoder and hypernetwork."""
+    from armfleet.models.decoder import HIDDEN, unflatten
+
+    w1, b1, _, _ = unflatten(state)
+    h = _features(w1, b1, support.alpha)
+    g = jnp.exp(params["log_ratio"]) * jnp.eye(HIDDEN + 1) + h.T @ h
+    return blr_predictive_nll(state, g, params["log_noise"], support, query, query_weight)
 
 
 class Method(NamedTuple):
@@ -292,8 +296,8 @@ class Method(NamedTuple):
     ``adapt(params, support, key, cfg) -> (state, kl)``, ``predict(params, state, alpha, cfg) -> tau``.
     ``task_latent``: it encodes the support set into z (Fig. 7, out-of-distribution warnings);
     ``single_solution``: adapting gives one state whatever the key (MAML), so one sample is enough;
-    ``sample``: draws one of the sampled policies (default: ``adapt``); ``aux_loss(params, support, query,
-    query_weight, key, cfg)``: a term added to the outer loss (default: none)."""
+    ``sample``: draws one of the sampled policies (default: ``adapt``); ``aux_loss(params, state, support,
+    query, query_weight, cfg)``: a term added to the outer loss, of the adapted state (default: none)."""
 
     init: object
     adapt: object
@@ -343,7 +347,7 @@ def task_loss(params, support: Support, query: Support, query_weight, key, cfg: 
         loss = loss + end_weight * end_loss(pred, query_weight, end)
     aux = REGISTRY[cfg.method].aux_loss
     if aux is not None:
-        loss = loss + aux(params, support, query, query_weight, key, cfg)
+        loss = loss + aux(params, state, support, query, query_weight, cfg)
     return loss
 
 
