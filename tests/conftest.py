@@ -1,8 +1,19 @@
+import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
+
+# One persistent XLA compilation cache for this test session, shared by the tests' own process and every
+# `armfleet` subprocess and Ray worker they start (they inherit the environment). Most of a small CLI run is the
+# compilation of its programs (measured: a tiny two-scenario `reproduce` took 121 s cold, 35 s with the cache
+# warm); the programs and their results are the same either way. Set before JAX is imported; a fresh directory
+# per session, so no test depends on an earlier session's cache.
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="armfleet-test-xla-cache-"))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 
 import numpy as np
 import pytest

@@ -119,7 +119,8 @@ def test_end_to_end_adapt_and_act(trained_model, my_robot, tmp_path, rng):
     from armfleet.meta import decode_many
     from armfleet.models import denormalize
     from armfleet.policy.adapted import load_model
-    from armfleet.policy.subpolicy import features, policy_mean
+    from armfleet.policy.subpolicy import policy_mean
+    from armfleet.rollout import features
     from armfleet.robots import Robot
     import jax.numpy as jnp
 

@@ -1,6 +1,7 @@
-"""Scale-out on a local Ray cluster (one per test session, 2 CPUs): the same data and results as the local
+"""Scale-out on a local Ray cluster (one per test module, 2 CPUs): the same data and results as the local
 executor, failures reported or retried and never lost, and reruns that resume."""
 
+import dataclasses
 import json
 import os
 import shutil
@@ -20,7 +21,6 @@ from armfleet.data.shards import shard_name, write_dataset  # noqa: E402
 from armfleet.errors import ExecutorError  # noqa: E402
 from armfleet.eval import PRESETS  # noqa: E402
 from armfleet.eval.reproduce import reproduce  # noqa: E402
-from armfleet.meta import OracleConfig  # noqa: E402
 from armfleet.executors import ExecutorConfig, LocalExecutor, make_executor  # noqa: E402
 from armfleet.models import VAEConfig  # noqa: E402
 from armfleet.policy import PolicyConfig  # noqa: E402
@@ -29,8 +29,10 @@ ARMFLEET = str(Path(sys.executable).with_name("armfleet"))
 CFG = GenerateConfig(per_platform=6, targets=TargetConfig(count=12))
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def cluster():
+    """One local cluster for this module, shut down after it: its idle workers keep polling (measured: a quarter
+    of a core each), which would slow every later test."""
     executor = make_executor(ExecutorConfig(name="ray", workers=2))  # ray.init(num_cpus=2)
     yield executor
     ray.shutdown()
@@ -119,8 +121,8 @@ def test_tiny_reproduce_grid_through_ray_equals_local(cluster, tmp_path):
     cfg = quick.__class__(
         data=GenerateConfig(per_platform=22, targets=TargetConfig(count=24)), vae=VAEConfig(steps=200),
         policy=PolicyConfig(iterations=10), train=quick.train.__class__(epochs=2, meta_batch=8, learning_rate=1e-3),
-        methods=("ours", "maml"), scenarios=("b",), n_test=2, held_out_goals=20,
-        oracle=OracleConfig(steps=100, check_every=50), reference_targets=100, seeds=2)
+        methods=("ours", "maml"), scenarios=("b",), n_test=2, oracle=dataclasses.replace(quick.oracle, steps=100),
+        seeds=2)  # otherwise test_reproduce's TINY, so that the programs compiled here serve it (conftest's cache)
     local = reproduce(tmp_path / "local", cfg, preset="quick")
     shutil.copytree(tmp_path / "local", tmp_path / "ray")  # same data, VAE and sub-policy: only the grid reruns
     for name in ("units", "models", "results.json", "report.md", "figures"):

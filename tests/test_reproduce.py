@@ -62,10 +62,14 @@ def test_tiny_preset_end_to_end(tmp_path):
         for method, res in result["methods"].items():
             assert np.isfinite(res["mean_cm"]) and res["mean_cm"] > 0
             assert len(res["per_robot"]) == n_robots
+            units = out / "units" / scenario / method / "seed-0" / "eval.json"
             for label, robot in res["per_robot"].items():
                 assert label[0] in "YKFB" and label[1:].isdigit()
-                lo, hi = robot["ci95_cm"]
-                assert lo <= robot["mean_cm"] <= hi
+                if units.exists():  # a meta-learner: the summary is the mean and t-interval of its 20 policies
+                    per_policy = json.loads(units.read_text())["per_robot"][label]["per_policy_cm"]
+                    assert len(per_policy) == (1 if method == "maml" else 20)
+                    m, lo, hi = mean_ci95(per_policy)
+                    assert robot["mean_cm"] == pytest.approx(m) and robot["ci95_cm"] == pytest.approx([lo, hi])
             if method == "maml":  # one solution: zero-width interval, no predictive region
                 assert all(r["ci95_cm"][0] == r["ci95_cm"][1] for r in res["per_robot"].values())
                 assert res["coverage90"] is None

@@ -20,7 +20,7 @@ from armfleet.errors import ConfigError
 from armfleet.io import claim_directory, is_resumable, start_resumable
 from armfleet.meta import METHODS, REGISTRY, MethodConfig, Resume, TrainConfig, meta_train, task_data
 from armfleet.models import VAEConfig, train_vae
-from armfleet.policy import PolicyConfig, reaching_errors
+from armfleet.policy import PolicyConfig, policy_errors
 from armfleet.policy.adapted import save_model
 from armfleet.provenance import code_commit
 from armfleet.policy.reference import (REFERENCE_TARGETS, load_policy, load_vae, reference_data, save_policy,
@@ -114,7 +114,7 @@ class TrainPolicy:
                 policy = train_reference_policy(vae, ref, box, key=key, cfg=cfg, log=log)
             held_out = sample_targets(TargetConfig(count=200, center=tuple(box[0]), half_extents=tuple(box[1])),
                                       key=jax.random.fold_in(key, 7))
-            errors = reaching_errors(policy, vae["decoder"], ref.robot, held_out, box)
+            errors = policy_errors(policy, vae["decoder"], ref.robot, held_out, box)
             config = {"algo": self.algo, "policy": to_jsonable(cfg), "box": [box[0].tolist(), box[1].tolist()],
                       "reference": ref.robot.name, "held_out_error_cm": float(100 * errors.mean())}
             save_policy(self.out, policy, config=config, files={"metrics.jsonl": log.text()}, overwrite=self.overwrite)

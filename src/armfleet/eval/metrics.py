@@ -1,4 +1,5 @@
-"""Reaching errors of adapted policies and their 95% confidence intervals."""
+"""Statistics of reaching errors: 95% confidence intervals and the calibration of predictive regions. The errors
+themselves are :mod:`armfleet.rollout`'s (re-exported here)."""
 
 from __future__ import annotations
 
@@ -7,8 +8,7 @@ import math
 import numpy as np
 from scipy import stats
 
-from armfleet.meta.methods import predict_many
-from armfleet.models.normalize import denormalize
+from armfleet.rollout import executed_ends, reaching_errors
 
 
 def mean_ci95(values) -> tuple[float, float, float]:
@@ -21,19 +21,6 @@ def mean_ci95(values) -> tuple[float, float, float]:
     t = float(stats.t.ppf(0.975, x.size - 1))
     half = t * float(x.std(ddof=1)) / math.sqrt(x.size)
     return m, m - half, m + half
-
-
-def executed_ends(robot, trajectories_norm) -> np.ndarray:
-    """Tool positions (..., 3) in metres at the last command of normalised trajectories (..., 98) executed on
-    ``robot`` (commands clipped to its joint limits, as its position controller does). Float64 FK."""
-    q = denormalize(robot, np.asarray(trajectories_norm, dtype=np.float64))[..., -1, :]
-    return robot.fk(np.clip(q, robot.lower, robot.upper))
-
-
-def reaching_errors(robot, trajectories_norm, goals) -> np.ndarray:
-    """Distances (m) from ``goals`` (G, 3) of the tool at the last command of normalised trajectories
-    (..., G, 98), executed on ``robot`` (:func:`executed_ends`)."""
-    return np.linalg.norm(executed_ends(robot, trajectories_norm) - np.asarray(goals), axis=-1)
 
 
 #: chi-square quantile of 3 degrees of freedom at 0.9: the 90% region of a 3-D Gaussian
@@ -59,4 +46,4 @@ def coverage90(ends, goals) -> float | None:
     return float(np.mean(m2 <= CHI2_3_90))
 
 
-__all__ = ["CHI2_3_90", "coverage90", "executed_ends", "mean_ci95", "predict_many", "reaching_errors"]
+__all__ = ["CHI2_3_90", "coverage90", "executed_ends", "mean_ci95", "reaching_errors"]

@@ -37,13 +37,13 @@ from armfleet.data import GenerateConfig, TargetConfig, load_dataset, sample_tar
 from armfleet.data.shards import write_dataset
 from armfleet.errors import ConfigError
 from armfleet.executors import Executor, LocalExecutor
-from armfleet.eval.metrics import coverage90, executed_ends, mean_ci95, predict_many, reaching_errors
+from armfleet.eval.metrics import coverage90, mean_ci95
 from armfleet.eval.scenarios import SCENARIOS, labels, splits, stack_train_ids
 from armfleet.provenance import code_commit
 from armfleet.io import atomic_write_text, is_resumable, output_lock, read_json, start_resumable
 from armfleet.meta import (METHODS, PAPER_METHODS, REGISTRY, EndTarget, MethodConfig, OracleConfig, Resume, Support,
-                           TrainConfig, adapt_samples, decode_many, encode_task, init, meta_train_runs, task_data,
-                           train_oracle)
+                           TrainConfig, adapt_samples, decode_many, encode_task, init, meta_train_runs, predict_many,
+                           task_data, train_oracle)
 from armfleet.models import VAEConfig, train_vae
 from armfleet.policy import PolicyConfig
 from armfleet.policy.adapted import save_model
@@ -51,6 +51,7 @@ from armfleet.policy.reference import train_reference_policy
 from armfleet.policy.reference import load_policy, load_vae, reference_data, save_policy, save_vae
 from armfleet.policy.subpolicy import goal_latents
 from armfleet.robots.calibrate import calibrate_scales
+from armfleet.rollout import executed_ends, reaching_errors
 from armfleet.robots.ik import robot_id, solve_ik
 from armfleet.robots.platforms import load
 
@@ -313,7 +314,7 @@ class Run:
             cal = calibrate_scales(load(robot.platform), self.ds.trajectories[r, pick, -1],
                                    self.ds.end_positions[r, pick])
             q, _ = solve_ik([cal.robot], self.goals, key=jax.random.fold_in(self.key, 40), cfg=self.cfg.data.ik)
-            reached = robot.fk(np.clip(q[0], robot.lower, robot.upper))
+            reached = robot.fk(np.clip(q[0], robot.lower, robot.upper))  # executed: the controller clips
             result["calibrated_ik"][label] = [float(100 * np.linalg.norm(reached - self.goals, axis=-1).mean())]
         atomic_write_text(path, json.dumps(result) + "\n", overwrite=True)
         return result
@@ -334,7 +335,7 @@ class Run:
         data = self.data_by_labels[labels]
         ck = unit / "model"
         keys = jax.vmap(lambda s: jax.random.fold_in(jax.random.fold_in(key, 20), s))(jnp.arange(len(ids)))
-        template = jax.vmap(lambda k: init(k, mcfg))(keys)
+        template = jax.eval_shape(jax.vmap(lambda k: init(k, mcfg)), keys)  # shapes only
         if (ck / "config.json").exists() and read_config(ck, kind="meta-runs").get("epochs") == tcfg.epochs:
             params = jax.tree_util.tree_map(jnp.asarray, load_checkpoint(ck, template, kind="meta-runs"))
             curve = [json.loads(line) for line in (ck / "metrics.jsonl").read_text().splitlines()]
@@ -397,7 +398,7 @@ class Run:
             return path
         mcfg, tcfg, labels = self.protocol(method)
         ck = self.out / "units" / "b" / method / "seed-0" / "model"
-        template = jax.vmap(lambda k: init(k, mcfg))(jax.random.split(jax.random.PRNGKey(0), 1))
+        template = jax.eval_shape(jax.vmap(lambda k: init(k, mcfg)), jax.random.split(jax.random.PRNGKey(0), 1))
         params = jax.tree_util.tree_map(lambda a: a[0], load_checkpoint(ck, template, kind="meta-runs"))
         split = splits(self.ds.robots, "b", self.cfg.n_test)[0]
         latents = result["latents"]["b"]["train"] if result.get("latents") else None

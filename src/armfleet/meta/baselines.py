@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import dataclasses
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -71,9 +73,15 @@ def train_oracle(alpha, tau, weight, *, key: jax.Array, cfg: OracleConfig = Orac
     fit_w, hold_w = jnp.asarray(fit_w), jnp.asarray(hold_w)
     if end is not None:
         end = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), end)
-    schedule = optax.cosine_decay_schedule(cfg.learning_rate, cfg.steps, alpha=0.01)
-    opt = optax.adam(schedule)
-    phi = init_decoder(k_init)
+    return _fit(init_decoder(k_init), alpha, tau, fit_w, hold_w if n_hold else fit_w, end, cfg=cfg)
+
+
+@partial(jax.jit, static_argnames="cfg")
+def _fit(phi, alpha, tau, fit_w, check_w, end, *, cfg: OracleConfig):
+    """Adam on :func:`_loss` with ``fit_w`` from ``phi`` for ``cfg.steps`` steps (cosine decay); returns the
+    decoder of the lowest loss with ``check_w`` among those after every ``cfg.check_every`` steps. The robot's
+    data are arguments, so every robot of one shape shares one compilation."""
+    opt = optax.adam(optax.cosine_decay_schedule(cfg.learning_rate, cfg.steps, alpha=0.01))
     checks = max(1, cfg.steps // cfg.check_every)
     per_check = cfg.steps // checks
 
@@ -86,16 +94,12 @@ def train_oracle(alpha, tau, weight, *, key: jax.Array, cfg: OracleConfig = Orac
     def check(carry, _):
         phi, state, best, best_loss = carry
         (phi, state), _ = jax.lax.scan(step, (phi, state), None, length=per_check)
-        loss = _loss(phi, alpha, tau, hold_w if n_hold else fit_w, end, cfg.end_weight)
+        loss = _loss(phi, alpha, tau, check_w, end, cfg.end_weight)
         better = loss < best_loss
         return (phi, state, jnp.where(better, phi, best), jnp.where(better, loss, best_loss)), None
 
-    @jax.jit
-    def fit(phi):
-        carry = (phi, opt.init(phi), phi, jnp.asarray(jnp.inf))
-        return jax.lax.scan(check, carry, None, length=checks)[0][2]
-
-    return fit(phi)
+    carry = (phi, opt.init(phi), phi, jnp.asarray(jnp.inf))
+    return jax.lax.scan(check, carry, None, length=checks)[0][2]
 
 
 def best_sample(states, support_losses):

@@ -109,8 +109,8 @@ def end_loss(pred, query_weight, target: EndTarget):
 
 def _inner_lr(cfg: MethodConfig) -> dict:
     if cfg.meta_sgd:
-        return {"inner_lr": jnp.full(n_params(), cfg.inner_lr)}
-    return {"inner_lr": jnp.asarray(cfg.inner_lr)}
+        return {"inner_lr": jnp.full(n_params(), cfg.inner_lr, jnp.float32)}
+    return {"inner_lr": jnp.asarray(cfg.inner_lr, jnp.float32)}  # strongly typed: one compilation of the step
 
 
 def _init_encoder(key, cfg: MethodConfig) -> dict:
@@ -199,7 +199,8 @@ def _decoder_predict(params, state, alpha, cfg):
 
 
 def _blr_init(key, cfg):
-    return {**_avi_init(key, cfg), "log_ratio": jnp.asarray(0.0), "log_noise": jnp.full(OUT, -4.0)}
+    return {**_avi_init(key, cfg), "log_ratio": jnp.asarray(0.0, jnp.float32),
+            "log_noise": jnp.full(OUT, -4.0, jnp.float32)}
 
 
 def _features(w1, b1, alpha):

@@ -183,7 +183,7 @@ def make_step(method: MethodConfig, cfg: TrainConfig, data: TaskData, train_ids,
     n_query = query_size(cfg, data)
     k_init = jax.vmap(lambda k: jax.random.split(k)[0])(keys)
     k_run = jax.vmap(lambda k: jax.random.split(k)[1])(keys)
-    params = jax.vmap(lambda k: init(k, method))(k_init)
+    params = jax.vmap(lambda k: init(k, method))(k_init)  # eagerly: a jitted init draws other bits
     opt_state = jax.vmap(optimizer(cfg, np.asarray(train_ids).shape[-1]).init)(params)
     ids = jnp.asarray(np.asarray(train_ids))
 

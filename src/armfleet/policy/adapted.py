@@ -26,6 +26,7 @@ from armfleet.meta.methods import REGISTRY, MethodConfig, Support, adapt_samples
 from armfleet.models.normalize import denormalize, normalize
 from armfleet.policy.reference import Reference, load_policy, load_vae
 from armfleet.policy.subpolicy import goal_latents, init_policy
+from armfleet.rollout import executed_commands, executed_ends
 from armfleet.robots.robot import Robot
 from armfleet.validate import config_from_dict
 
@@ -164,7 +165,7 @@ def adapt_robot(model: MetaModel, robot: Robot, joints, ends, *, key: jax.Array,
     best = int(np.argmin(losses))
     # per-demonstration fit of the kept solution
     fit = predict_many(model.params, jax.tree_util.tree_map(lambda s: s[best:best + 1], states), alpha, model.method)[0]
-    fit_q = np.clip(denormalize(robot, fit), robot.lower, robot.upper)  # the fit, on the robot that predicts
+    fit_q = executed_commands(robot, fit)  # the fit, on the robot that predicts
     summary = {
         "method": model.method.method,
         "demonstrations": int(len(alpha)),
@@ -178,8 +179,8 @@ def adapt_robot(model: MetaModel, robot: Robot, joints, ends, *, key: jax.Array,
     # the model's own uncertainty: spread of predicted end positions across the samples on probe goals
     probes = sample_targets(TargetConfig(count=20, center=tuple(model.box[0]), half_extents=tuple(model.box[1])),
                             key=jax.random.fold_in(key, 1))
-    probe_q = _commands(model.params, model.method, model.policy, model.box, states, robot, probes)[..., -1, :]
-    spread = robot.fk(np.clip(probe_q, robot.lower, robot.upper)).std(axis=0)  # (20, 3) over samples
+    probe = predict_many(model.params, states, goal_latents(model.policy, probes, model.box), model.method)
+    spread = executed_ends(robot, probe).std(axis=0)  # (20, 3) over samples
     summary["end_spread_m"] = float(np.linalg.norm(spread, axis=-1).mean())
     warnings_ = []
     fit_cm = 100 * float(np.mean([d["end_error_m"] for d in summary["per_demo"]]))

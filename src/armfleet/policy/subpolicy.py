@@ -1,8 +1,8 @@
 """The sub-policy pi_theta(alpha | goal): a Gaussian over the 6-D action latent (Sec. III, IV-D, V-A).
 
 Mean: dense goal -> 16 -> 16 -> 6 (ReLU); a learned, state-independent log standard deviation (6,). The goal
-encoder is the first stage of ``features``: for reaching, the goal position normalised by the workspace box;
-the visuomotor task swaps in an image CNN with the same output contract.
+encoder is the first stage (:func:`armfleet.rollout.features`): for reaching, the goal position normalised by the
+workspace box; the visuomotor task swaps in an image CNN with the same output contract.
 """
 
 from __future__ import annotations
@@ -13,15 +13,11 @@ import numpy as np
 
 from armfleet.models.decoder import ALPHA_DIM
 from armfleet.models.mlp import init_mlp, mlp
+from armfleet.rollout import box_features
 
 
 def init_policy(key: jax.Array, goal_dim: int = 3, hidden: tuple[int, ...] = (16, 16)) -> dict:
     return {"mean": init_mlp(key, (goal_dim, *hidden, ALPHA_DIM)), "log_std": jnp.full(ALPHA_DIM, -0.5)}
-
-
-def features(goal: jax.Array, center: jax.Array, half: jax.Array) -> jax.Array:
-    """Goal positions (..., 3) -> normalised goal features (..., 3) in about [-1, 1]."""
-    return (goal - center) / half
 
 
 def policy_mean(params: dict, feats: jax.Array) -> jax.Array:
@@ -31,8 +27,7 @@ def policy_mean(params: dict, feats: jax.Array) -> jax.Array:
 def goal_latents(params: dict, goals, box) -> np.ndarray:
     """The action latents alpha = mean of pi(alpha | goal) (..., 6) for goal positions (..., 3) in metres,
     ``box`` = (center (3,), half_extents (3,)) of the workspace: the first stage of every rollout."""
-    center, half = (jnp.asarray(b, jnp.float32) for b in box)
-    return np.asarray(policy_mean(params, features(jnp.asarray(goals, jnp.float32), center, half)))
+    return np.asarray(policy_mean(params, box_features(goals, box)))
 
 
 def log_prob(params: dict, feats: jax.Array, alpha: jax.Array) -> jax.Array:

@@ -3,7 +3,8 @@
 EM (after Ghadirzadeh et al. 2020, arXiv 2007.13134), one iteration:
 
 1. draw G goals g_i uniformly in the workspace box and K latents alpha_ik ~ pi_theta(. | g_i);
-2. execute: tau_ik = decode(phi_ref, alpha_ik), the tool position p_ik = FK(last command of tau_ik) on the
+2. execute: tau_ik = decode(phi_ref, alpha_ik), the tool position p_ik = FK(last command of tau_ik, clipped to
+   the joint limits as the position controller does: :func:`armfleet.rollout.jax_executor`) on the
    reference robot; reward r_ik = -||p_ik - g_i|| (m);
 3. E-step: w_ik = softmax_k(r_ik / eta_i), the temperature eta_i found by bisection so that
    KL(w_i || uniform) = epsilon (a trust region: the re-weighted sample distribution stays within epsilon nats
@@ -27,10 +28,9 @@ import optax
 
 from armfleet.errors import ConfigError
 from armfleet.models.decoder import decode
-from armfleet.models.normalize import scales
-from armfleet.policy.subpolicy import features, init_policy, log_prob, policy_mean, sample
-from armfleet.robots.ik import stack_params
-from armfleet.robots.kinematics import KinParams, tool_points
+from armfleet.policy.subpolicy import init_policy, log_prob, policy_mean, sample
+from armfleet.rollout import box_features, features, jax_executor
+from armfleet.rollout import reaching_errors as executed_errors
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,24 +77,10 @@ def em_weights(rewards: jax.Array, kl_bound: float) -> jax.Array:
     return jax.nn.softmax(r / jnp.exp(0.5 * (lo + hi)))
 
 
-def _executor(robot):
-    """JAX function alpha (..., 6), phi -> tool positions (..., 3) on ``robot`` (its last command)."""
-    params = KinParams(*(jnp.asarray(f[0]) for f in stack_params([robot])))
-    home, half = (jnp.asarray(a, jnp.float32) for a in scales(robot))
-
-    def execute(phi, alpha):
-        last = decode(phi, alpha).reshape(alpha.shape[:-1] + (14, 7))[..., -1, :] * half + home
-        return tool_points(params, last)
-
-    return execute
-
-
-def reaching_errors(policy: dict, phi, robot, goals, box) -> np.ndarray:
-    """Float64 reaching errors (G,) of the policy mean through decoder ``phi`` on ``robot`` for goals (G, 3)."""
-    from armfleet.eval.metrics import reaching_errors as executed_errors  # eval imports policy: import here
-
-    center, half = (jnp.asarray(b, jnp.float32) for b in box)
-    alpha = policy_mean(policy, features(jnp.asarray(goals, jnp.float32), center, half))
+def policy_errors(policy: dict, phi, robot, goals, box) -> np.ndarray:
+    """Float64 reaching errors (G,) m of the policy mean through decoder ``phi`` on ``robot`` for goals (G, 3)
+    (:func:`armfleet.rollout.reaching_errors`)."""
+    alpha = policy_mean(policy, box_features(goals, box))
     return executed_errors(robot, np.asarray(decode(jnp.asarray(phi), alpha), dtype=np.float64), goals)
 
 
@@ -109,7 +95,7 @@ def train_em(phi, robot, box, *, key: jax.Array, cfg: PolicyConfig = PolicyConfi
     decoders of test robots then miss by 20-28 cm against 1.6-1.7 cm from the supervised policy).
     """
     center, half = (jnp.asarray(b, jnp.float32) for b in box)
-    execute = _executor(robot)
+    execute = jax_executor(robot)
     phi = jnp.asarray(phi)
     opt = optax.adam(cfg.learning_rate)
     k_init, k_run = jax.random.split(key)
@@ -146,8 +132,7 @@ def train_em(phi, robot, box, *, key: jax.Array, cfg: PolicyConfig = PolicyConfi
 
 def train_supervised(goals, alphas, box, *, key: jax.Array, cfg: PolicyConfig = PolicyConfig(), log=None) -> dict:
     """Regress the policy mean on target latents: goals (N, 3) -> alphas (N, 6), mean squared error."""
-    center, half = (jnp.asarray(b, jnp.float32) for b in box)
-    feats = features(jnp.asarray(goals, jnp.float32), center, half)
+    feats = box_features(goals, box)
     alphas = jnp.asarray(alphas, jnp.float32)
     policy = init_policy(key)
     opt = optax.adam(cfg.learning_rate)
