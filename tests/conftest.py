@@ -91,3 +91,11 @@ def panda_adapted(tmp_path_factory, trained_model):
     run_cli("adapt", "--model", trained_model / "ours", "--robot", d / "robot.json", "--demos", d / "demos.npz",
             "--out", d / "adapted")
     return d
+
+
+def pytest_collection_modifyitems(config, items):
+    """Under pytest-xdist (``-n 2 --dist loadgroup``), every test of the shared CLI-trained model runs in one
+    worker, so that the session fixture is built once."""
+    for item in items:
+        if "trained_model" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.xdist_group("trained_model"))

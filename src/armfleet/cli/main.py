@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 import sys
+from pathlib import Path
 
 import tyro
 
@@ -27,9 +29,43 @@ class RobotsHelp:
     """Robot descriptions: `armfleet robots import URDF --base-link L --tip-link L --out robot.json`."""
 
 
+def use_compilation_cache() -> str | None:
+    """Keep XLA's compiled programs on disk between runs (JAX's persistent compilation cache), in
+    ``$JAX_COMPILATION_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/armfleet/xla`` (``~/.cache/armfleet/xla``);
+    ``ARMFLEET_XLA_CACHE=0`` turns it off; at most 1 GiB (the least recently used programs go first). Most of a
+    short command is compilation (a tiny two-scenario `reproduce` took 121 s with nothing cached, 35 s with
+    everything), and every program is cached, however quick to compile. The results do not depend on it: a cached
+    program is the same program. Ray workers inherit the setting through the environment. Returns the directory, or
+    None where it is off."""
+    if os.environ.get("ARMFLEET_XLA_CACHE", "1") == "0":
+        return None
+    path = os.environ.get("JAX_COMPILATION_CACHE_DIR")
+    if not path:
+        base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+        path = str(base / "armfleet" / "xla")
+    try:
+        Path(path).mkdir(parents=True, exist_ok=True)
+    except OSError:  # a read-only home: run without the cache
+        return None
+    for name, value in (("JAX_COMPILATION_CACHE_DIR", path), ("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0"),
+                        ("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")):
+        os.environ.setdefault(name, value)
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                      float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes",
+                      int(os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"]))
+    if "JAX_COMPILATION_CACHE_MAX_SIZE" not in os.environ:  # least recently used programs go past 1 GiB
+        jax.config.update("jax_compilation_cache_max_size", 1 << 30)
+    return path
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     common.COMMAND_LINE[:] = ["armfleet", *argv]
+    use_compilation_cache()
     try:  # parsing too: the configs validate themselves when tyro builds them
         if argv[:1] == ["robots"]:  # the one nested group; RobotsHelp only lists it in `armfleet --help`
             command = tyro.extras.subcommand_cli_from_dict(ROBOTS, args=argv[1:], prog="armfleet robots",

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from jax.flatten_util import ravel_pytree
 
 ALPHA_DIM = 6
 HIDDEN = 8
@@ -18,15 +17,21 @@ OUT = STEPS * JOINTS
 N_PARAMS = ALPHA_DIM * HIDDEN + HIDDEN + HIDDEN * OUT + OUT  # 938
 
 
-def _layout(in_dim: int, dtype):
-    """The decoder's parameters as a pytree of zeros (W1, b1, W2, b2), whose ravelled order is the flat layout."""
-    return tuple(jnp.zeros(shape, dtype) for shape in ((in_dim, HIDDEN), (HIDDEN,), (HIDDEN, OUT), (OUT,)))
-
-
 def unflatten(phi: jax.Array, in_dim: int = ALPHA_DIM):
-    """Split a flat parameter vector (in_dim*8 + 8 + 8*98 + 98,) into (W1, b1, W2, b2)
-    (``jax.flatten_util.ravel_pytree``'s inverse of the layout)."""
-    return ravel_pytree(_layout(in_dim, phi.dtype))[1](phi)
+    """Split a flat parameter vector (in_dim*8 + 8 + 8*98 + 98,) into (W1, b1, W2, b2).
+
+    Plain slices on purpose: ``jax.flatten_util.ravel_pytree``'s inverse gives the same arrays, but its backward
+    pass is other operations, and the float32 VAE trained with it differed in the last bits (measured), which would
+    move every published number without a change in the maths."""
+    i = 0
+    parts = []
+    for shape in ((in_dim, HIDDEN), (HIDDEN,), (HIDDEN, OUT), (OUT,)):
+        size = 1
+        for s in shape:
+            size *= s
+        parts.append(phi[i:i + size].reshape(shape))
+        i += size
+    return parts
 
 
 def n_params(in_dim: int = ALPHA_DIM) -> int:
