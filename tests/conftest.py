@@ -95,7 +95,8 @@ def panda_adapted(tmp_path_factory, trained_model):
 
 def pytest_collection_modifyitems(config, items):
     """Under pytest-xdist (``-n 2 --dist loadgroup``), every test of the shared CLI-trained model runs in one
-    worker, so that the session fixture is built once."""
+    worker, so that the session fixture is built once. (Grouping the pipeline tests of test_ray and test_reproduce
+    in the other worker as well was slower, measured: 611 s against 521 s.)"""
     for item in items:
         if "trained_model" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.xdist_group("trained_model"))

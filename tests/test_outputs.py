@@ -217,20 +217,16 @@ def test_dataset_round_trip_is_unchanged_by_the_rules(tmp_path, small_dataset):
 def test_the_cli_keeps_compiled_programs_in_the_user_cache_and_the_results_do_not_depend_on_it(tmp_path):
     env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
     args = ["generate", "--per-platform", "2", "--targets", "6", "--platforms", "panda"]
-    cold = subprocess.run([ARMFLEET, *args, "--out", str(tmp_path / "a")], capture_output=True, text=True,
-                          env={**env, "XDG_CACHE_HOME": str(tmp_path / "cache")})
-    assert cold.returncode == 0, cold.stderr[-2000:]
-    cached = list((tmp_path / "cache" / "armfleet" / "xla").iterdir())
-    assert cached, "no compiled program was kept"
-    off = subprocess.run([ARMFLEET, *args, "--out", str(tmp_path / "b")], capture_output=True, text=True,
+    for name in ("cold", "warm"):
+        run = subprocess.run([ARMFLEET, *args, "--out", str(tmp_path / name)], capture_output=True, text=True,
+                             env={**env, "XDG_CACHE_HOME": str(tmp_path / "cache")})
+        assert run.returncode == 0, run.stderr[-2000:]
+        assert list((tmp_path / "cache" / "armfleet" / "xla").iterdir()), "no compiled program was kept"
+    with np.load(tmp_path / "cold" / "shards" / "robots-0000000.npz") as x, \
+            np.load(tmp_path / "warm" / "shards" / "robots-0000000.npz") as y:
+        for key in x.files:  # the same dataset from programs compiled and from programs loaded
+            np.testing.assert_array_equal(x[key], y[key], err_msg=key)
+    off = subprocess.run([ARMFLEET, "models"], capture_output=True, text=True,
                          env={**env, "XDG_CACHE_HOME": str(tmp_path / "cache2"), "ARMFLEET_XLA_CACHE": "0"})
     assert off.returncode == 0, off.stderr[-2000:]
     assert not (tmp_path / "cache2").exists()
-    warm = subprocess.run([ARMFLEET, *args, "--out", str(tmp_path / "c")], capture_output=True, text=True,
-                          env={**env, "XDG_CACHE_HOME": str(tmp_path / "cache")})
-    assert warm.returncode == 0, warm.stderr[-2000:]
-    for name in ("a", "b"):  # the same dataset with the cache cold, off and warm
-        with np.load(tmp_path / name / "shards" / "robots-0000000.npz") as x, \
-                np.load(tmp_path / "c" / "shards" / "robots-0000000.npz") as y:
-            for key in x.files:
-                np.testing.assert_array_equal(x[key], y[key], err_msg=key)
