@@ -158,11 +158,13 @@ def _loss(params, key, data: TaskData, ids, method: MethodConfig, cfg: TrainConf
 
 
 @partial(jax.jit, static_argnames=("method", "cfg", "n_query"), donate_argnums=(0, 1))
-def train_step_runs(params, opt_state, keys, data: TaskData, ids, *, method: MethodConfig, cfg: TrainConfig,
+def train_step_runs(params, opt_state, keys, index, data: TaskData, ids, *, method: MethodConfig, cfg: TrainConfig,
                     n_query: int):
-    """One meta-training step of S independent runs (vmapped): params, opt_state, keys (S,), ids (S, n_train)
-    -> (params, opt_state, losses (S,)). data and ids are arguments, not constants, so every training of the
-    same shapes shares one compilation."""
+    """One meta-training step of S independent runs (vmapped): params, opt_state, the runs' keys (S,), the step
+    ``index`` (its key is ``fold_in(key, index)``, inside the program: one dispatch per step, and the same bits as
+    folding outside), ids (S, n_train) -> (params, opt_state, losses (S,)). data and ids are arguments, not
+    constants, so every training of the same shapes shares one compilation."""
+    keys = jax.vmap(lambda k: jax.random.fold_in(k, index))(keys)
 
     def one(p, s, k, i):
         loss, grads = jax.value_and_grad(_loss)(p, k, data, i, method, cfg, n_query)
@@ -188,8 +190,7 @@ def make_step(method: MethodConfig, cfg: TrainConfig, data: TaskData, train_ids,
     ids = jnp.asarray(np.asarray(train_ids))
 
     def step(state, i):
-        step_keys = jax.vmap(lambda k: jax.random.fold_in(k, i))(k_run)
-        params, opt_state, loss = train_step_runs(*state, step_keys, data, ids, method=method, cfg=cfg,
+        params, opt_state, loss = train_step_runs(*state, k_run, np.uint32(i), data, ids, method=method, cfg=cfg,
                                                   n_query=n_query)
         return (params, opt_state), loss
 
