@@ -1,4 +1,5 @@
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -11,14 +12,15 @@ from pathlib import Path
 # compilation of its programs (measured: a tiny two-scenario `reproduce` took 121 s cold, 35 s with the cache
 # warm); the programs and their results are the same either way. Set before JAX is imported; a fresh directory
 # per session, so no test depends on an earlier session's cache.
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="armfleet-test-xla-cache-"))
+_OWN_CACHE = tempfile.mkdtemp(prefix="armfleet-test-xla-")  # unused where the variable is set (xdist workers)
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", _OWN_CACHE)
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 
-import numpy as np
-import pytest
+import numpy as np  # noqa: E402  (after the cache settings, which must precede JAX)
+import pytest  # noqa: E402
 
-from armfleet.data import GenerateConfig, TargetConfig, generate
+from armfleet.data import GenerateConfig, TargetConfig, generate  # noqa: E402
 
 
 @pytest.fixture(scope="session")
@@ -100,3 +102,9 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "trained_model" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.xdist_group("trained_model"))
+
+
+def pytest_unconfigure(config):
+    """The session's compilation cache goes with the session (the controller's, which xdist workers share, is
+    removed after they have finished)."""
+    shutil.rmtree(_OWN_CACHE, ignore_errors=True)
