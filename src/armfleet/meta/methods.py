@@ -209,6 +209,15 @@ def _features(w1, b1, alpha):
     return jnp.concatenate([h, jnp.ones(h.shape[:-1] + (1,), h.dtype)], axis=-1)
 
 
+def blr_gram(w1, b1, support: Support, log_ratio):
+    """G = rho I + H^T H (9, 9) of :func:`blr_posterior`: H the support set's last-layer inputs under the first
+    layer (w1, b1), rho = exp(log_ratio). Returns (G, H)."""
+    from armfleet.models.decoder import HIDDEN
+
+    h = _features(w1, b1, support.alpha)  # (K, 9)
+    return jnp.exp(log_ratio) * jnp.eye(HIDDEN + 1) + h.T @ h, h
+
+
 def blr_posterior(phi, support: Support, log_ratio):
     """The exact Gaussian posterior of the decoder's last layer given the support set (method ``blr``).
 
@@ -225,14 +234,12 @@ def blr_posterior(phi, support: Support, log_ratio):
     meta-learned through it. Returns the posterior mean parameters theta (938,) (W1, b1 as generated,
     [W2; b2] = M) and G (9, 9).
     """
-    from armfleet.models.decoder import HIDDEN, unflatten
+    from armfleet.models.decoder import unflatten
 
     w1, b1, w2, b2 = unflatten(phi)
-    h = _features(w1, b1, support.alpha)  # (K, 9)
+    g, h = blr_gram(w1, b1, support, log_ratio)
     w0 = jnp.concatenate([w2, b2[None]], axis=0)  # (9, 98)
-    rho = jnp.exp(log_ratio)
-    g = rho * jnp.eye(HIDDEN + 1) + h.T @ h
-    m = spd_solve(g, rho * w0 + h.T @ support.tau)
+    m = spd_solve(g, jnp.exp(log_ratio) * w0 + h.T @ support.tau)
     theta = jnp.concatenate([w1.ravel(), b1, m[:-1].ravel(), m[-1]])
     return theta, g
 
@@ -284,11 +291,10 @@ def _blr_sample(params, support, key, cfg):
 def _blr_aux(params, state, support, query, query_weight, cfg):
     """The predictive NLL of the adapted posterior mean ``state``; its Gram matrix is rebuilt from the state's own
     first layer (the generated one) and the support set: no second pass through the encoder and hypernetwork."""
-    from armfleet.models.decoder import HIDDEN, unflatten
+    from armfleet.models.decoder import unflatten
 
     w1, b1, _, _ = unflatten(state)
-    h = _features(w1, b1, support.alpha)
-    g = jnp.exp(params["log_ratio"]) * jnp.eye(HIDDEN + 1) + h.T @ h
+    g, _ = blr_gram(w1, b1, support, params["log_ratio"])
     return blr_predictive_nll(state, g, params["log_noise"], support, query, query_weight)
 
 

@@ -43,8 +43,7 @@ def executed_commands(robot, trajectories_norm) -> np.ndarray:
 def executed_ends(robot, trajectories_norm) -> np.ndarray:
     """Tool positions (..., 3) m at the last executed command of normalised trajectories (..., 98) on ``robot``
     (:func:`executed_commands`). Float64 FK."""
-    q = denormalize(robot, np.asarray(trajectories_norm, dtype=np.float64))[..., -1, :]
-    return robot.fk(np.clip(q, robot.lower, robot.upper))
+    return robot.fk(executed_commands(robot, trajectories_norm)[..., -1, :])
 
 
 def reaching_errors(robot, trajectories_norm, goals) -> np.ndarray:
