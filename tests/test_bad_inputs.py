@@ -223,6 +223,20 @@ CASES = {
                                               "--video", t / "v.avi"], "unknown video format"),
     "simulate missing trajectory": (lambda t, fx: ["simulate", "--robot", fx.robot, "--trajectory", t / "x.npz"],
                                     "cannot read trajectories"),
+    "simulate without robot": (lambda t, fx: ["simulate", "--trajectory", t / "x.npz"],
+                               "simulate needs --robot FILE and --trajectory FILE"),
+    "simulate pick and robot": (lambda t, fx: ["simulate", "--pick", t / "p.json", "--robot", fx.robot],
+                                "leave out --robot and --trajectory"),
+    "simulate missing pick file": (lambda t, fx: ["simulate", "--pick", t / "p.json"], "p.json"),
+    "simulate pick of another format": (lambda t, fx: (t / "p.json").write_text('{"format": "x"}') and
+                                        ["simulate", "--pick", t / "p.json"], "is not a pick file"),
+    # ---- reproduce --experiment picking
+    "picking with a reaching option": (lambda t, fx: ["reproduce", "--experiment", "picking", "--epochs", "3",
+                                                      "--out", t / "p"], "--epochs is an option of the reaching"),
+    "picking unknown method": (lambda t, fx: ["reproduce", "--experiment", "picking", "--methods", "nope",
+                                              "--out", t / "p"], "unknown method 'nope'"),
+    "reaching tiny preset": (lambda t, fx: ["reproduce", "--preset", "tiny", "--out", t / "r"],
+                             "--preset tiny exists for --experiment picking only"),
 }
 
 

@@ -69,3 +69,14 @@ def test_quick_start_main_job_runs_as_written(tmp_path):
     out = shlex.split(main_job)[shlex.split(main_job).index("--out") + 1]
     report = (tmp_path / out / "report.md").read_text()
     assert "This is a smoke run" in report and "mean reaching error" in run.stdout
+
+
+@pytest.mark.slow
+def test_picking_section_runs_as_written(tmp_path):
+    """The picking section's quick run and replay, as written (the paper command is the committed results')."""
+    commands = [c for c in section_commands("Results: visuomotor picking (Sec. V-D)") if "--preset paper" not in c]
+    assert [shlex.split(c)[:2] for c in commands] == [["armfleet", "reproduce"], ["armfleet", "simulate"]]
+    runs = [run_in(tmp_path, c) for c in commands]
+    for command, run in zip(commands, runs):
+        assert run.returncode == 0, (command, run.stderr[-2000:])
+    assert "picking success" in runs[0].stdout and re.match(r"(picked|missed): target lifted", runs[1].stdout)

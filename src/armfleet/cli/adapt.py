@@ -3,6 +3,7 @@ joint trajectories."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import warnings
@@ -193,12 +194,16 @@ class Act:
 
 @dataclasses.dataclass(frozen=True)
 class Simulate:
-    """Play trajectories in MuJoCo; report final tool positions and tracking error; optionally render a video."""
+    """Play trajectories in MuJoCo; report final tool positions and tracking error; optionally render a video. With
+    --pick, replay a pick of the picking experiment instead (--robot and --trajectory left out)."""
 
-    robot: Path
-    """the robot description (`armfleet robots import`)"""
-    trajectory: Path
-    """a trajectory file of `armfleet act` (.npz, .csv or .json)"""
+    robot: Annotated[Path | None, tyro.conf.arg(metavar="FILE")] = None
+    """the robot description (`armfleet robots import`); required unless --pick"""
+    trajectory: Annotated[Path | None, tyro.conf.arg(metavar="FILE")] = None
+    """a trajectory file of `armfleet act` (.npz, .csv or .json); required unless --pick"""
+    pick: Annotated[Path | None, tyro.conf.arg(metavar="FILE")] = None
+    """a pick.json of `armfleet reproduce --experiment picking`: replays that pick in its scene (physics, gripper,
+    lift) and reports whether the target was lifted; with --video, renders it"""
     video: Annotated[Path | None, tyro.conf.arg(metavar="FILE")] = None
     """.gif (or .mp4 with ffmpeg); a still frame is written beside it as .png"""
     duration: Annotated[float | None, tyro.conf.arg(metavar="SECONDS")] = None
@@ -216,6 +221,13 @@ class Simulate:
                 raise ConfigError(f"unknown video format {self.video.suffix!r}: use .gif or .mp4")
             check_file(self.video, overwrite=self.overwrite)
             check_file(self.video.with_suffix(".png"), overwrite=self.overwrite)
+        if self.pick is not None:
+            if self.robot is not None or self.trajectory is not None:
+                raise ConfigError("--pick replays a pick file on its own: leave out --robot and --trajectory")
+            return self.run_pick()
+        if self.robot is None or self.trajectory is None:
+            raise ConfigError("simulate needs --robot FILE and --trajectory FILE (or --pick FILE): armfleet simulate "
+                              "--robot robot.json --trajectory trajectory.npz")
         robot = Robot.load(self.robot)
         joints, duration, goals = read_trajectories(self.trajectory, with_goals=True)
         check_joints(joints, name="trajectory joints")
@@ -240,6 +252,19 @@ class Simulate:
         if self.video:
             err.print(f"wrote {self.video} (the first {min(len(joints), VIDEO_TRAJECTORIES)} trajectories) and the "
                       f"still {self.video.with_suffix('.png')} (the first one's reached pose, goals in green)")
+
+    def run_pick(self) -> None:
+        from armfleet.picking.replay import replay_pick
+
+        with contextlib.ExitStack() as stack:
+            if self.video is not None:
+                stack.enter_context(claim_file(self.video, overwrite=self.overwrite))
+            result = replay_pick(self.pick, video=self.video, overwrite=self.overwrite)
+        verdict = "picked" if result.success else "missed"
+        out.print(f"{verdict}: target lifted {result.lifted * 100:.1f} cm, held {result.held}, collision stop "
+                  f"{result.collision}, tool {result.grasp_error * 100:.2f} cm from the grasp point")
+        if self.video:
+            err.print(f"wrote {self.video} and the still {self.video.with_suffix('.png')}")
 
 
 @dataclasses.dataclass(frozen=True)

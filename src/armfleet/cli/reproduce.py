@@ -12,6 +12,7 @@ from rich.table import Table
 
 from armfleet.cli.common import command_line, err, executor_config, out, progress_bar
 from armfleet.data import TargetConfig
+from armfleet.errors import ConfigError
 from armfleet.eval import PRESETS, reproduce
 from armfleet.eval.reproduce import RUN_KIND, VARIANTS
 from armfleet.executors import make_executor
@@ -25,11 +26,16 @@ class Reproduce:
 
     out: Path
     """the run directory: new, or an earlier run of the same options, which resumes where it stopped"""
-    preset: Literal["quick", "paper"] = "quick"
+    experiment: Literal["reaching", "picking"] = "reaching"
+    """reaching: scenarios (a)-(d) of Sec. V-B/C; picking: the visuomotor picking of Sec. V-D (a YuMi in MuJoCo
+    picks from camera images, adapted to four gripper lengths; needs pip install 'armfleet[picking]'); the other
+    options below are the reaching experiment's, except --preset, --seed, --seeds, --methods and --overwrite"""
+    preset: Literal["quick", "paper", "tiny"] = "quick"
     """quick: a smoke run of the whole protocol at reduced size (4 x 24 robots, 150 epochs, one training seed; a few
     minutes on 2 cores; its numbers say nothing about the method); paper: the paper's sizes (400 robots, 200
     targets, 1000 epochs; 3 training seeds, scenarios a, b, c, d20, the ablation; about 60 min on 2 cores, see
-    results/paper/report.md)"""
+    results/paper/report.md); with --experiment picking the sizes of armfleet.picking.PICKING_PRESETS (quick a few
+    minutes, paper about 40; tiny: the tests' toy run, picking only)"""
     per_platform: Annotated[int | None, tyro.conf.arg(metavar="INT")] = None
     """override the preset's robots per platform"""
     targets: Annotated[int | None, tyro.conf.arg(metavar="INT")] = None
@@ -66,13 +72,32 @@ class Reproduce:
     """start afresh in a run directory that holds a run of another config"""
     executor: Literal["local", "ray"] = "local"
     """where the units run: local (this process) or ray (dataset shards and scenario x method x seed units as Ray
-    tasks; pip install ray)"""
+    tasks; with --experiment picking, the evaluation's physics, 4 units per gripper; pip install ray)"""
     address: Annotated[str | None, tyro.conf.arg(metavar="ADDR")] = None
     """with --executor ray: an existing Ray cluster (auto or HOST:PORT); default a local cluster of --workers"""
     workers: Annotated[int | None, tyro.conf.arg(metavar="INT")] = None
     """with --executor ray and no --address: CPUs of the local Ray cluster (default all)"""
 
+    def picking_config(self):
+        from armfleet.picking import PICKING_PRESETS
+
+        reaching_only = [name for name in ("per_platform", "targets", "epochs", "n_test", "vae_steps", "em_iterations",
+                                           "oracle_steps", "scenarios", "ablation", "labels", "end_weight")
+                         if getattr(self, name) is not None]
+        if reaching_only:
+            raise ConfigError(f"--{reaching_only[0].replace('_', '-')} is an option of the reaching experiment: leave "
+                              "it out with --experiment picking")
+        cfg = dataclasses.replace(PICKING_PRESETS[self.preset], seed=self.seed)
+        if self.seeds is not None:
+            cfg = dataclasses.replace(cfg, seeds=self.seeds)
+        if self.methods:
+            cfg = dataclasses.replace(cfg, methods=tuple(m.strip() for m in self.methods.split(",") if m.strip()))
+        return cfg
+
     def config(self):
+        if self.preset == "tiny":
+            raise ConfigError("--preset tiny exists for --experiment picking only (the tests' toy run): use quick "
+                              "or paper")
         cfg = PRESETS[self.preset]
         data = cfg.data
         if self.per_platform is not None:
@@ -108,6 +133,8 @@ class Reproduce:
         return dataclasses.replace(cfg, **changes)
 
     def run(self) -> None:
+        if self.experiment == "picking":
+            return self.run_picking()
         cfg = self.config()  # every option checked before anything is written
         ex_cfg = executor_config(self.executor, self.address, self.workers)
         if not is_resumable(self.out, RUN_KIND):  # refuse a wrong --out before starting Ray
@@ -119,6 +146,31 @@ class Reproduce:
                                 overwrite=self.overwrite, command=command_line(), executor=executor)
         err.print(f"finished in {time.perf_counter() - start:.0f} s: {self.out / 'report.md'}")
         print_table(results)
+
+    def run_picking(self) -> None:
+        from armfleet.picking import PICKING_RUN_KIND, run_picking
+
+        cfg = self.picking_config()
+        ex_cfg = executor_config(self.executor, self.address, self.workers)
+        if not is_resumable(self.out, PICKING_RUN_KIND):
+            check_directory(self.out, PICKING_RUN_KIND, overwrite=self.overwrite)
+        start = time.perf_counter()
+        executor = make_executor(ex_cfg)  # Ray starts before this process runs any JAX computation
+        with progress_bar() as update:
+            results = run_picking(self.out, cfg, preset=self.preset, overwrite=self.overwrite,
+                                  log=lambda msg: err.log(msg), progress=update, command=command_line(),
+                                  executor=executor)
+        err.print(f"finished in {time.perf_counter() - start:.0f} s: {self.out / 'report.md'}")
+        table = Table(title=f"picking success (%) [Wilson 95%], preset {results['preset']}")
+        grippers = list(results["grippers"])
+        table.add_column("method")
+        for g in grippers:
+            table.add_column(f"gripper {g}", justify="right")
+        for m in results["grippers"][grippers[0]]:
+            table.add_row(m, *(f"{results['grippers'][g][m]['success'] * 100:.1f} "
+                               f"[{results['grippers'][g][m]['wilson95'][0] * 100:.0f}, "
+                               f"{results['grippers'][g][m]['wilson95'][1] * 100:.0f}]" for g in grippers))
+        out.print(table)
 
 
 def print_table(results: dict) -> None:

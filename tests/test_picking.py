@@ -1,0 +1,182 @@
+"""The picking experiment: the physical YuMi against its kinematic model and pinocchio, the simulator's ceiling
+(scripted grasps), the image pipeline's determinism, and a tiny end-to-end run through the installed CLI."""
+
+import json
+
+import jax
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from armfleet.picking import (
+    TEST_GRIPPERS,
+    PickSim,
+    build_model,
+    grasp_motion,
+    lift_motion,
+    picking_fleet,
+    picking_robot,
+    render_scenes,
+    sample_scenes,
+    wilson95,
+)
+from armfleet.picking.robot import FINGER_LENGTH, FINGER_ORIGIN_Z
+from armfleet.robots.sim import _mujoco
+from armfleet.robots.urdf import find_package_urdf
+from conftest import run_cli
+
+YUMI_URDF = "rtbdata/xacro/yumi_description/urdf/yumi.urdf"
+
+
+def _mjcf_tool(robot, qs):
+    mujoco = _mujoco()
+    model = build_model(robot)
+    data = mujoco.MjData(model)
+    site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "tool")
+    out = []
+    for q in qs:
+        data.qpos[:7] = q
+        mujoco.mj_kinematics(model, data)
+        out.append(data.site_xpos[site].copy())
+    return np.array(out)
+
+
+def _pinocchio_tool(robot, qs, gripper):
+    """The tool point by pinocchio on the official URDF: the right gripper's base frame, then along its z axis to
+    the fingertips (finger joint origin + finger length + the gripper change), relative to the YuMi body."""
+    model = pin.buildModelFromUrdf(str(find_package_urdf(YUMI_URDF)))
+    data = model.createData()
+    grip, body = model.getFrameId("gripper_r_base"), model.getFrameId("yumi_body")
+    tip = pin.SE3(np.eye(3), np.array([0.0, 0.0, FINGER_ORIGIN_Z + FINGER_LENGTH + gripper]))
+    out = []
+    for q in qs:
+        full = pin.neutral(model)
+        for name, value in zip(robot.joint_names, q):
+            full[model.joints[model.getJointId(name)].idx_q] = value
+        pin.framesForwardKinematics(model, data, full)
+        out.append((data.oMf[body].inverse() * data.oMf[grip] * tip).translation.copy())
+    return np.array(out)
+
+
+@pytest.mark.parametrize("gripper", TEST_GRIPPERS)
+def test_mjcf_tool_point_is_the_kinematic_model_and_pinocchio(gripper, rng):
+    robot = picking_robot(gripper)
+    qs = rng.uniform(robot.lower, robot.upper, size=(50, 7))
+    fk = robot.fk(qs)
+    np.testing.assert_allclose(_mjcf_tool(robot, qs), fk, atol=1e-3, rtol=0)  # the issue's 1 mm
+    np.testing.assert_allclose(_pinocchio_tool(robot, qs, gripper), fk - robot.base_xyz, atol=1e-6, rtol=0)
+
+
+def test_mjcf_of_a_link_scaled_variant_follows_its_description(rng):
+    robot = picking_fleet(3)[2]
+    qs = rng.uniform(robot.lower, robot.upper, size=(20, 7))
+    np.testing.assert_allclose(_mjcf_tool(robot, qs), robot.fk(qs), atol=1e-3, rtol=0)
+    assert not np.allclose(robot.fk(qs), picking_robot(0.0).fk(qs), atol=1e-3)  # the variant is another robot
+
+
+def test_a_longer_gripper_is_a_new_robot():
+    """Same grasp points, other joint trajectories: the meta-learner has something to adapt."""
+    scenes = sample_scenes(jax.random.PRNGKey(11), 10)
+    grasps = np.array([s.grasp_point for s in scenes])
+    q0, ok0 = grasp_motion(picking_robot(0.0), grasps)
+    q2, ok2 = grasp_motion(picking_robot(0.02), grasps)
+    assert ok0.all() and ok2.all()
+    assert np.abs(q2[:, -1] - q0[:, -1]).max() > 0.02
+    np.testing.assert_allclose(picking_robot(0.02).fk(q2[:, -1]), grasps, atol=1e-3)
+
+
+def test_scripted_grasps_from_true_poses_succeed():
+    """The simulator's ceiling: the true robot's own motion to the true grasp point picks the target in >= 99% of
+    the scenes (the issue's bar), over 4 grippers x 25 scenes, so failures of a policy measure the policy."""
+    scenes = sample_scenes(jax.random.PRNGKey(2024), 25)
+    grasps = np.array([s.grasp_point for s in scenes])
+    results = []
+    for gripper in TEST_GRIPPERS:
+        robot = picking_robot(gripper)
+        commands, ok = grasp_motion(robot, grasps)
+        assert ok.all()
+        lifts = lift_motion(picking_robot(0.0), commands[:, -1])
+        results += [PickSim(robot, s).run(commands[i], lifts[i]) for i, s in enumerate(scenes)]
+    assert np.mean([r.success for r in results]) >= 0.99
+    assert max(r.grasp_error for r in results) < 2e-3
+
+
+def test_the_unadapted_motion_fails_on_a_longer_gripper():
+    """The task tests adaptation: the nominal gripper's motion on the +2 cm gripper drives the fingers into the
+    table (the collision stop), and on the -1 cm gripper grasps 1 cm too high."""
+    scenes = sample_scenes(jax.random.PRNGKey(7), 6)
+    grasps = np.array([s.grasp_point for s in scenes])
+    nominal = picking_robot(0.0)
+    commands, _ = grasp_motion(nominal, grasps)
+    lifts = lift_motion(nominal, commands[:, -1])
+    longer = [PickSim(picking_robot(0.02), s).run(commands[i], lifts[i]) for i, s in enumerate(scenes)]
+    assert all(r.collision and not r.success for r in longer)
+    np.testing.assert_allclose(picking_robot(-0.01).fk(commands[:, -1])[:, 2] - grasps[:, 2], 0.01, atol=1e-3)
+
+
+def test_images_are_deterministic_for_a_seed():
+    robot = picking_robot(0.0)
+    a = render_scenes(robot, sample_scenes(jax.random.PRNGKey(3), 3))
+    b = render_scenes(robot, sample_scenes(jax.random.PRNGKey(3), 3))
+    c = render_scenes(robot, sample_scenes(jax.random.PRNGKey(4), 3))
+    assert a.shape == (3, 92, 184, 3) and a.dtype == np.uint8
+    np.testing.assert_array_equal(a, b)
+    assert np.abs(a.astype(int) - c).mean() > 1.0
+    # the red target is in view: some pixels are strongly red in every image
+    red = (a[..., 0] > 120) & (a[..., 1] < 60) & (a[..., 2] < 60)
+    assert red.reshape(3, -1).sum(axis=1).min() >= 10
+
+
+@pytest.mark.parametrize("k,n", [(0, 10), (190, 200), (37, 40), (200, 200)])
+def test_wilson_interval_is_the_score_test_inversion(k, n):
+    """The Wilson interval is the set of p that the score test |k/n - p| <= z sqrt(p (1 - p) / n) accepts:
+    found here by root finding, independently of the closed form."""
+    from scipy import optimize, stats
+
+    z, phat = stats.norm.ppf(0.975), k / n
+    g = lambda p: abs(phat - p) - z * np.sqrt(p * (1 - p) / n)  # noqa: E731
+    lo = 0.0 if k == 0 else optimize.brentq(g, 1e-12, phat - 1e-12)
+    hi = 1.0 if k == n else optimize.brentq(g, phat + 1e-12, 1 - 1e-12)
+    np.testing.assert_allclose(wilson95(k, n), (lo, hi), atol=1e-9)
+
+
+def test_restart_selection_takes_the_lowest_training_loss_per_seed():
+    from armfleet.picking.experiment import restart_keys, select_restarts
+
+    np.testing.assert_array_equal(select_restarts([3.0, 1.0, 2.0, 0.5, 5.0, 4.0], seeds=2, restarts=3), [1, 3])
+    keys = restart_keys(jax.random.PRNGKey(0), 2, 3)
+    assert len({tuple(np.asarray(k).tolist()) for k in keys}) == 6  # every training draws its own bits
+    # restart 0 of every seed is the run a config without restarts trains
+    np.testing.assert_array_equal(restart_keys(jax.random.PRNGKey(0), 2, 1), keys[::3])
+
+
+def test_tiny_picking_run_end_to_end(tmp_path):
+    out = tmp_path / "pick"
+    run = run_cli("reproduce", "--experiment", "picking", "--preset", "tiny", "--out", out)
+    assert "picking success" in run.stdout
+    results = json.loads((out / "results.json").read_text())
+    assert results["experiment"] == "picking" and results["preset"] == "tiny"
+    assert list(results["grippers"]) == ["-1 cm", "+0 cm", "+1 cm", "+2 cm"]
+    for g in results["grippers"].values():
+        assert set(g) == {"ours", "no_adaptation", "scripted"}
+        for r in g.values():
+            assert 0 <= r["wilson95"][0] <= r["success"] <= r["wilson95"][1] <= 1
+            assert r["picks"] == results["config"]["eval_scenes"] * (results["config"]["seeds"]
+                                                                     if r is g["ours"] else 1)
+        assert g["scripted"]["success"] == 1.0  # the ceiling, as the test above measures it
+    for name in ("success.png", "frames.png", "pick.gif", "pick.png", "report.md", "pick.json"):
+        assert (out / name).stat().st_size > 0, name
+    assert "smoke test" in (out / "report.md").read_text()
+    # resumed: every stage is loaded, the results are the same
+    again = run_cli("reproduce", "--experiment", "picking", "--preset", "tiny", "--out", out)
+    assert json.loads((out / "results.json").read_text())["grippers"] == results["grippers"]
+    assert "meta-trained" not in again.stderr
+    replay = run_cli("simulate", "--pick", out / "pick.json")
+    expected = json.loads((out / "pick.json").read_text())["success"]
+    assert replay.stdout.startswith("picked" if expected else "missed")
+
+
+def test_picking_refuses_reaching_options(tmp_path):
+    run = run_cli("reproduce", "--experiment", "picking", "--scenarios", "a", "--out", tmp_path / "x", ok=False)
+    assert run.returncode == 2 and "--scenarios is an option of the reaching experiment" in run.stderr
+    assert "Traceback" not in run.stderr and not (tmp_path / "x").exists()
