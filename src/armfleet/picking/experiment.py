@@ -505,5 +505,5 @@ def run_picking(out: Path, cfg: PickingConfig, *, preset: str, overwrite: bool =
     evals = evaluate(run, data, vae, latents, methods, executor=executor)
     results = {"experiment": "picking", "preset": preset, "command": command, "config": config_dict(cfg),
                "grippers": results_table(cfg, evals), "wall_s_this_invocation": time.perf_counter() - t0}
-    write_outputs(run, data, vae, cnn, latents, methods, evals, results)
+    write_outputs(run, data, evals, results)
     return results

@@ -57,6 +57,9 @@ def frames_figure(data: dict, ev: dict, commands: np.ndarray, robot, path: Path,
     mujoco = _mujoco()
     plt = _plt()
     row = _row(ev, SHOWN[0])
+    model = build_model(robot)  # the camera is fixed in the world: one model gives its pose for every scene
+    d = mujoco.MjData(model)
+    reset_home(model, d, robot)
     n = min(n, len(data["scenes"]["eval"]))
     cols = min(4, n)
     fig, axes = plt.subplots((n + cols - 1) // cols, cols, figsize=(3.2 * cols, 1.8 * ((n + cols - 1) // cols)),
@@ -66,9 +69,6 @@ def frames_figure(data: dict, ev: dict, commands: np.ndarray, robot, path: Path,
         if e >= n:
             continue
         scene = data["scenes"]["eval"][e]
-        model = build_model(robot, scene)
-        d = mujoco.MjData(model)
-        reset_home(model, d, robot)
         reached = robot.fk(commands[row, e, -1])
         px = project(model, d, np.stack([scene.grasp_point, reached]))
         ok = ev["rows"][row]["picks"][e]["success"]
@@ -100,7 +100,7 @@ def pick_video(robot, scene, commands, lift, path: Path, *, overwrite: bool = Tr
     return result
 
 
-def write_outputs(run, data, vae, cnn, latents, methods, evals, results) -> None:
+def write_outputs(run, data, evals, results) -> None:
     from armfleet.picking.experiment import gripper_label
     from armfleet.picking.ik import lift_motion
     from armfleet.picking.robot import picking_robot

@@ -107,9 +107,9 @@ class PickSim:
             for k in range(int(round(CLOSE / TIMESTEP))):
                 advance(path[-1], FINGER_STROKE * max(0.0, 1.0 - (k + 1) * TIMESTEP / (0.5 * CLOSE)))
             n_lift = int(round(LIFT / TIMESTEP))
+            rise = np.asarray(lift_q, float) - path[-1]
             for k in range(n_lift + int(round(HOLD / TIMESTEP))):
-                s = min(1.0, (k + 1) / n_lift)
-                advance(path[-1] + s * (np.asarray(lift_q) - path[-1]), 0.0)
+                advance(path[-1] + min(1.0, (k + 1) / n_lift) * rise, 0.0)
         if renderer is not None:
             renderer.close()
         lifted = float(data.xpos[self.target_body, 2]) - z0
