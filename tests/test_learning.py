@@ -263,6 +263,35 @@ def test_end_loss_is_the_squared_task_space_miss_and_its_meta_gradient_matches_f
     assert float(loss(params)) > float(task_loss(params, support, query, weight, jax.random.PRNGKey(5), cfg, 5e-3))
 
 
+def test_end_loss_on_keypoints_sees_the_tool_axis_that_the_tool_point_misses(x64):
+    """With keypoints (the last joint's origin and the tool point, as the picking experiment uses), the term is
+    the sum of both squared misses / END_SCALE^2 (keypoints checked against the robot's float64 NumPy chain);
+    a target whose tool point is met but whose last joint's origin is 1 cm off (what a tilted tool does) costs
+    nothing with the tool point alone and (1 cm / END_SCALE)^2 with both."""
+    from armfleet.meta import EndTarget
+    from armfleet.meta.methods import END_SCALE, end_keypoints, end_loss
+    from armfleet.models.normalize import denormalize, scales
+    from armfleet.robots import make_fleet
+
+    robot = make_fleet(("yumi",), 2, seed=4)[1]
+    home, half = scales(robot)
+    kin = jax.tree_util.tree_map(jnp.asarray, robot.kin_params(np.float64))
+    pred = 0.3 * jax.random.normal(jax.random.PRNGKey(2), (6, 98), jnp.float64)
+    q = denormalize(robot, np.asarray(pred))[:, -1]
+    points = end_keypoints(robot, q)
+    assert points.shape == (6, 2, 3)
+    np.testing.assert_allclose(points[:, 1], robot.fk(q), atol=1e-12)
+    np.testing.assert_allclose(points[:, 0], robot.joint_positions(q)[:, -2], atol=1e-12)
+    weight = jnp.ones(6, jnp.float64)
+    # a tilt: the last joint's origin displaced by 1 cm, the tool point kept
+    shifted = points.copy()
+    shifted[:, 0] += np.array([0.01, 0.0, 0.0])
+    both = EndTarget(kin, jnp.asarray(home), jnp.asarray(half), jnp.asarray(shifted))
+    tool = EndTarget(kin, jnp.asarray(home), jnp.asarray(half), jnp.asarray(shifted[:, 1]))
+    assert float(end_loss(pred, weight, tool)) == pytest.approx(0.0, abs=1e-12)
+    assert float(end_loss(pred, weight, both)) == pytest.approx(0.01**2 / END_SCALE**2, rel=1e-9)
+
+
 def test_balanced_draws_give_every_platform_the_same_share():
     """(d20) trains on 291 robots of three platforms and 20 of the fourth: drawn uniformly, the fourth gets
     20/311 = 6% of the tasks; balanced, each platform gets 1/4 (and robots within a platform stay uniform)."""

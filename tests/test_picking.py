@@ -101,6 +101,25 @@ def test_scripted_grasps_from_true_poses_succeed():
     assert max(r.grasp_error for r in results) < 2e-3
 
 
+def test_the_controller_keeps_the_reference_timing_and_slows_only_fast_segments():
+    """The speed limit leaves the reference motion's 0.2 s segments as they are (it peaks at 0.20 m/s) and
+    stretches a segment whose tool point travels 8 cm (the pre-grasp pose to the grasp in one step) to 8 cm /
+    MAX_TCP_SPEED."""
+    from armfleet.picking.sim import MAX_TCP_SPEED, SEGMENT, segment_times
+
+    robot = picking_robot(0.0)
+    scenes = sample_scenes(jax.random.PRNGKey(11), 20)
+    commands, ok = grasp_motion(robot, np.array([s.grasp_point for s in scenes]))
+    for q in commands[ok]:
+        path = np.concatenate([robot.home[None], q])
+        np.testing.assert_allclose(np.diff(segment_times(robot, path)), SEGMENT, rtol=0.02)
+    top, bottom = commands[0, -5].copy(), commands[0, -1]
+    jump = np.stack([robot.home, top, bottom])
+    dist = np.linalg.norm(robot.fk(bottom) - robot.fk(top))
+    assert dist > 0.07
+    assert np.diff(segment_times(robot, jump))[1] == pytest.approx(max(SEGMENT, dist / MAX_TCP_SPEED))
+
+
 def test_the_unadapted_motion_fails_on_a_longer_gripper():
     """The task tests adaptation: the nominal gripper's motion on the +2 cm gripper drives the fingers into the
     table (the collision stop), and on the -1 cm gripper grasps 1 cm too high."""

@@ -81,7 +81,8 @@ class Support(NamedTuple):
 
 class EndTarget(NamedTuple):
     """What the task-space term of one task's outer loss needs: the robot's kinematics ``kin`` (KinParams),
-    its normalisation ``home``/``half`` (7,) and the query trajectories' end positions ``ends`` (Q, 3) in metres."""
+    its normalisation ``home``/``half`` (7,) and the query trajectories' end positions ``ends`` (Q, 3) in metres,
+    or their end keypoints (Q, P, 3): the last P points of the chain (:func:`end_keypoints`)."""
 
     kin: object
     home: jax.Array
@@ -94,16 +95,30 @@ class EndTarget(NamedTuple):
 END_SCALE = 0.01
 
 
+def end_keypoints(robot, q, points: int = 2) -> np.ndarray:
+    """The last ``points`` chain points (..., points, 3) of ``robot`` at joint values q (..., 7), float64: with 2,
+    the last joint's origin and the tool point, which fix the tool axis as well as the tool point (a pose target
+    where the tool's orientation matters, as in a top-down grasp)."""
+    from armfleet.robots.kinematics import chain_frames
+
+    return chain_frames(robot.kin_params(), np.asarray(q, np.float64), np).points[..., -points:, :]
+
+
 def end_loss(pred, query_weight, target: EndTarget):
     """Task-space term of the outer loss (beyond the paper): mean_k w_k ||FK(q_k) - p_k||^2 / END_SCALE^2 over the
     query set, q_k the last command of the predicted trajectory (denormalised), p_k the end position of the
-    demonstration. Meta-training knows each training robot's kinematics (the simulated fleet); adaptation never
-    uses them (the inner step and the support set are as in Eq. 4), so a new robot still needs only its
-    demonstrations. pred (Q, 98), query_weight (Q,)."""
-    from armfleet.robots.kinematics import tool_points
+    demonstration; with keypoints (``target.ends`` (Q, P, 3)) the sum over the last P chain points instead.
+    Meta-training knows each training robot's kinematics (the simulated fleet); adaptation never uses them (the
+    inner step and the support set are as in Eq. 4), so a new robot still needs only its demonstrations.
+    pred (Q, 98), query_weight (Q,)."""
+    from armfleet.robots.kinematics import chain_frames, tool_points
 
     last = pred.reshape(pred.shape[:-1] + (14, 7))[..., -1, :] * target.half + target.home
-    err = jnp.sum((tool_points(target.kin, last) - target.ends) ** 2, axis=-1) / END_SCALE**2
+    if target.ends.ndim == last.ndim + 1:  # keypoints (Q, P, 3)
+        points = chain_frames(target.kin, last, jnp).points[..., -target.ends.shape[-2]:, :]
+        err = jnp.sum((points - target.ends) ** 2, axis=(-1, -2)) / END_SCALE**2
+    else:
+        err = jnp.sum((tool_points(target.kin, last) - target.ends) ** 2, axis=-1) / END_SCALE**2
     return jnp.sum(err * query_weight) / jnp.maximum(jnp.sum(query_weight), 1.0)
 
 

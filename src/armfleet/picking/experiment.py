@@ -38,7 +38,7 @@ from armfleet.errors import ConfigError
 from armfleet.eval.metrics import mean_ci95
 from armfleet.io import atomic_write_bytes, atomic_write_text, is_resumable, start_resumable
 from armfleet.meta.baselines import best_sample
-from armfleet.meta.methods import METHODS, MethodConfig, Support, adapt_samples, init, predict_many
+from armfleet.meta.methods import METHODS, MethodConfig, Support, adapt_samples, end_keypoints, init, predict_many
 from armfleet.meta.train import TaskData, TrainConfig, meta_train_runs
 from armfleet.models.decoder import decode
 from armfleet.models.normalize import normalize, scales
@@ -48,7 +48,7 @@ from armfleet.picking.em import PickEMConfig, train_em
 from armfleet.picking.ik import grasp_motion, lift_motion
 from armfleet.picking.robot import TEST_GRIPPERS, picking_fleet, picking_robot
 from armfleet.picking.scene import Scene, render_scenes, sample_scenes
-from armfleet.picking.sim import PickSim
+from armfleet.picking.sim import MAX_TCP_SPEED, PickSim
 from armfleet.robots.ik import stack_params
 from armfleet.rollout import executed_commands
 
@@ -63,7 +63,9 @@ STREAM = {"train_scenes": 1, "eval_scenes": 2, "demo_scenes": 3, "vae": 4, "cnn"
 class PickingConfig:
     """One picking run. fleet: training YuMi variants (link factors and gripper change); train_scenes: images of
     the CNN and reference motions of the VAE; fleet_targets: motions per fleet robot; eval_scenes: picks per test
-    gripper, method and seed; samples: sampled policies per adaptation (j)."""
+    gripper, method and seed; samples: sampled policies per adaptation (j); end_keypoints: the chain points the
+    task-space term of the outer loss matches at the last command (1: the tool point, as in reaching; 2: the last
+    joint's origin too, which fixes the tool axis; see :func:`task_data`)."""
 
     fleet: int = 100
     train_scenes: int = 2000
@@ -81,6 +83,7 @@ class PickingConfig:
     em: PickEMConfig = PickEMConfig()
     train: TrainConfig = TrainConfig(epochs=1000, learning_rate=1e-3)
     grippers: tuple[float, ...] = TEST_GRIPPERS
+    end_keypoints: int = 2
 
     def __post_init__(self):
         for m in self.methods:
@@ -92,6 +95,9 @@ class PickingConfig:
                 raise ConfigError(f"picking {name} must be a whole number >= 1, got {v!r}")
         if self.fleet_targets > self.train_scenes:
             raise ConfigError(f"fleet_targets {self.fleet_targets} exceeds train_scenes {self.train_scenes}")
+        if self.end_keypoints not in (1, 2):
+            raise ConfigError(f"end_keypoints must be 1 (the tool point) or 2 (and the last joint), got "
+                              f"{self.end_keypoints}")
         if self.demo_scenes < SHOTS:
             raise ConfigError(f"demo_scenes {self.demo_scenes} must be at least {SHOTS}")
         if self.train.meta_batch > self.fleet:
@@ -101,14 +107,17 @@ class PickingConfig:
 PRESETS = {
     # the paper's sizes (Sec. V-D): 100 simulated YuMis, 4 test grippers, 5 demonstrations, 20 sampled policies;
     # 1000 epochs as in reaching; 3 training seeds; 200 evaluation scenes per gripper (the paper: 20 real picks)
+    # the task-space term on the tool pose (end_keypoints 2) with weight 3 and a cosine schedule: measured against the
+    # tool point alone on the previous release's paper run (see task_data)
     "paper": PickingConfig(train_scenes=3000, vae=VAEConfig(steps=4000), cnn=CNNConfig(epochs=16),
-                           train=TrainConfig(epochs=3000, learning_rate=1e-3)),
+                           train=TrainConfig(epochs=3000, learning_rate=1e-3, end_weight=3.0, schedule="cosine")),
     # a smoke run of the whole pipeline in a few minutes on 2 cores (1 seed, 600 images, 150 epochs, 40 scenes per
     # gripper): its numbers say nothing about the method
     "quick": PickingConfig(restarts=1, fleet=30, train_scenes=600, fleet_targets=100, eval_scenes=40, seeds=1,
                            vae=VAEConfig(steps=1500), cnn=CNNConfig(epochs=6),
                            em=PickEMConfig(iterations=2, scenes=8, samples=4),
-                           train=TrainConfig(epochs=150, meta_batch=8, learning_rate=1e-3)),
+                           train=TrainConfig(epochs=150, meta_batch=8, learning_rate=1e-3, end_weight=3.0,
+                                             schedule="cosine")),
     # the tests' end-to-end run: every stage at toy size
     "tiny": PickingConfig(methods=("ours",), fleet=10, train_scenes=128, fleet_targets=40, eval_scenes=4,
                           demo_scenes=8, samples=4, seeds=1, restarts=1, vae=VAEConfig(steps=200),
@@ -213,11 +222,20 @@ def train_policy(cfg: PickingConfig, data: dict, key: jax.Array, log=None):
 
 
 def task_data(cfg: PickingConfig, data: dict, latents: np.ndarray) -> TaskData:
-    """The fleet's meta-training data: latents (fleet_targets, 6) of the scenes, motions, validity, kinematics."""
+    """The fleet's meta-training data: latents (fleet_targets, 6) of the scenes, motions, validity, kinematics,
+    and the end keypoints (R, N, P, 3) of the task-space term (``cfg.end_keypoints``; the tool point alone,
+    (R, N, 3), where 1). Why two points: a top-down grasp needs the tool axis vertical, and the tool point alone
+    leaves the decoder free to tilt it. Measured on the previous release's paper run (its data, sub-policy and
+    latents; ours, 3 seeds, reference gripper, 200 scenes): with the tool point alone the adapted decoders tilted
+    the gripper 7, 17 and 16 degrees on average and hit the table in 1, 51 and 20% of the picks; with both points
+    (weight 3, cosine schedule, one restart) 2.6, 1.1 and 2.7 degrees and, with the controller's speed limit
+    (:data:`armfleet.picking.sim.MAX_TCP_SPEED`), 2, 0 and 1.5%."""
     fleet = picking_fleet(cfg.fleet, seed=cfg.seed)
     tau = np.stack([normalize(r, data["fleet_q"][i]) for i, r in enumerate(fleet)])
     home, half = (np.stack(a) for a in zip(*(scales(r) for r in fleet)))
-    ends = np.stack([r.fk(data["fleet_q"][i, :, -1]) for i, r in enumerate(fleet)])
+    ends = np.stack([end_keypoints(r, data["fleet_q"][i, :, -1], cfg.end_keypoints) for i, r in enumerate(fleet)])
+    if cfg.end_keypoints == 1:
+        ends = ends[:, :, 0]
     alpha = np.broadcast_to(latents[None], (cfg.fleet, *latents.shape))
     return TaskData(alpha, tau, data["fleet_ok"].astype(np.float32), kin=stack_params(fleet), home=home, half=half,
                     ends=ends)
@@ -327,7 +345,9 @@ class PickingRun:
         c = config_dict(cfg)
         self.fp = {"data": {k: c[k] for k in ("fleet", "train_scenes", "fleet_targets", "eval_scenes", "demo_scenes",
                                               "seed")}}
-        self.fp["policy"] = {"data": self.fp["data"], "vae": c["vae"], "cnn": c["cnn"], "em": c["em"]}
+        # EM's reward is the simulated pick: the simulator's execution settings are part of the stage
+        self.fp["policy"] = {"data": self.fp["data"], "vae": c["vae"], "cnn": c["cnn"], "em": c["em"],
+                             "max_tcp_speed": MAX_TCP_SPEED}
 
     def _cached(self, directory: Path, fingerprint: dict) -> bool:
         f = directory / "fingerprint.json"
@@ -373,7 +393,7 @@ class PickingRun:
     def method_fp(self, method: str) -> dict:
         c = config_dict(self.cfg)
         return {"policy": self.fp["policy"], "method": method, "train": c["train"], "seeds": c["seeds"],
-                "restarts": c["restarts"]}
+                "restarts": c["restarts"], "end_keypoints": c["end_keypoints"]}
 
     def method(self, method: str, data: dict, latents: dict):
         ck = self.out / "models" / method

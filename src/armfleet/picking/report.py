@@ -11,6 +11,7 @@ import numpy as np
 from armfleet.eval.report import _plt, _save
 from armfleet.io import atomic_write_text
 from armfleet.picking.scene import IMAGE_SIZE, build_model, reset_home
+from armfleet.picking.sim import MAX_TCP_SPEED
 from armfleet.robots.sim import _mujoco, write_video
 
 COLORS = {"ours": "tab:red", "maml": "tab:blue", "blr": "tab:brown", "versa": "tab:green", "avi": "tab:orange",
@@ -151,7 +152,10 @@ def write_report(out: Path, results: dict, gripper_label) -> None:
         f"demonstrations to the nominal YuMi with a gripper -1, 0, +1, +2 cm longer; {cfg['samples']} sampled "
         "policies, the one with the lowest support loss kept. Every training seed of a method is the best of "
         f"{cfg['restarts']} meta-training restart(s) by its final training loss (selection on the training robots "
-        "only). Success: the target lifted at least 4 cm and held "
+        "only). Beyond the paper, meta-training adds a task-space term on the tool pose (the tool point and the last "
+        f"joint's origin through the training robot's kinematics, weight {cfg['train']['end_weight']:g}; "
+        f"{cfg['end_keypoints']} keypoint(s)), and the controller limits the tool point's speed between commands "
+        f"to {MAX_TCP_SPEED:g} m/s. Success: the target lifted at least 4 cm and held "
         "by both fingers at the end; a gripper-table force above 15 N (the collision stop) fails the pick.",
         "",
         f"Success rate (%) over {cfg['eval_scenes']} random cluttered scenes per gripper, pooled over "
