@@ -292,6 +292,31 @@ def test_end_loss_on_keypoints_sees_the_tool_axis_that_the_tool_point_misses(x64
     assert float(end_loss(pred, weight, both)) == pytest.approx(0.01**2 / END_SCALE**2, rel=1e-9)
 
 
+def test_end_loss_on_the_last_commands_is_the_mean_keypoint_miss_over_them(x64):
+    """The path form (targets (Q, S, P, 3), as the picking experiment's end_steps > 1 builds them): the mean over
+    the last S commands of the keypoints' squared misses / END_SCALE^2, against the robot's float64 NumPy chain;
+    a miss on an earlier command of the S counts, one before them does not."""
+    from armfleet.meta import EndTarget
+    from armfleet.meta.methods import END_SCALE, end_keypoints, end_loss
+    from armfleet.models.normalize import denormalize, scales
+    from armfleet.robots import make_fleet
+
+    robot = make_fleet(("yumi",), 2, seed=5)[0]
+    home, half = scales(robot)
+    kin = jax.tree_util.tree_map(jnp.asarray, robot.kin_params(np.float64))
+    pred = 0.3 * jax.random.normal(jax.random.PRNGKey(3), (4, 98), jnp.float64)
+    q = denormalize(robot, np.asarray(pred))  # (4, 14, 7)
+    weight = jnp.ones(4, jnp.float64)
+    exact = end_keypoints(robot, q[:, -5:])  # (4, 5, 2, 3)
+    off = exact.copy()
+    off[:, 0, 1] += np.array([0.0, 0.02, 0.0])  # the first of the 5 commands' tool point 2 cm off
+    target = lambda e: EndTarget(kin, jnp.asarray(home), jnp.asarray(half), jnp.asarray(e))  # noqa: E731
+    assert float(end_loss(pred, weight, target(exact))) == pytest.approx(0.0, abs=1e-12)
+    assert float(end_loss(pred, weight, target(off))) == pytest.approx(0.02**2 / END_SCALE**2 / 5, rel=1e-9)
+    # the last 4 commands' targets are exact: the miss on the command before them does not count
+    assert float(end_loss(pred, weight, target(off[:, 1:]))) == pytest.approx(0.0, abs=1e-12)
+
+
 def test_balanced_draws_give_every_platform_the_same_share():
     """(d20) trains on 291 robots of three platforms and 20 of the fourth: drawn uniformly, the fourth gets
     20/311 = 6% of the tasks; balanced, each platform gets 1/4 (and robots within a platform stay uniform)."""

@@ -107,14 +107,20 @@ def end_keypoints(robot, q, points: int = 2) -> np.ndarray:
 def end_loss(pred, query_weight, target: EndTarget):
     """Task-space term of the outer loss (beyond the paper): mean_k w_k ||FK(q_k) - p_k||^2 / END_SCALE^2 over the
     query set, q_k the last command of the predicted trajectory (denormalised), p_k the end position of the
-    demonstration; with keypoints (``target.ends`` (Q, P, 3)) the sum over the last P chain points instead.
+    demonstration; with keypoints (``target.ends`` (Q, P, 3)) the sum over the last P chain points instead, and
+    with keypoints of the last S commands (Q, S, P, 3) that sum's mean over those commands (a path term).
     Meta-training knows each training robot's kinematics (the simulated fleet); adaptation never uses them (the
     inner step and the support set are as in Eq. 4), so a new robot still needs only its demonstrations.
     pred (Q, 98), query_weight (Q,)."""
     from armfleet.robots.kinematics import chain_frames, tool_points
 
     last = pred.reshape(pred.shape[:-1] + (14, 7))[..., -1, :] * target.half + target.home
-    if target.ends.ndim == last.ndim + 1:  # keypoints (Q, P, 3)
+    if target.ends.ndim == last.ndim + 2:  # keypoints of the last S commands (Q, S, P, 3), mean over the S
+        steps = target.ends.shape[-3]
+        q = pred.reshape(pred.shape[:-1] + (14, 7))[..., -steps:, :] * target.half + target.home
+        points = chain_frames(target.kin, q, jnp).points[..., -target.ends.shape[-2]:, :]
+        err = jnp.sum((points - target.ends) ** 2, axis=(-1, -2, -3)) / (steps * END_SCALE**2)
+    elif target.ends.ndim == last.ndim + 1:  # keypoints (Q, P, 3)
         points = chain_frames(target.kin, last, jnp).points[..., -target.ends.shape[-2]:, :]
         err = jnp.sum((points - target.ends) ** 2, axis=(-1, -2)) / END_SCALE**2
     else:

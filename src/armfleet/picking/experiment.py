@@ -65,7 +65,8 @@ class PickingConfig:
     the CNN and reference motions of the VAE; fleet_targets: motions per fleet robot; eval_scenes: picks per test
     gripper, method and seed; samples: sampled policies per adaptation (j); end_keypoints: the chain points the
     task-space term of the outer loss matches at the last command (1: the tool point, as in reaching; 2: the last
-    joint's origin too, which fixes the tool axis; see :func:`task_data`)."""
+    joint's origin too, which fixes the tool axis; see :func:`task_data`); end_steps: the last commands whose
+    keypoints the term matches (1: the grasp pose; 5: the pre-grasp pose and the descent too, a path term)."""
 
     fleet: int = 100
     train_scenes: int = 2000
@@ -84,6 +85,7 @@ class PickingConfig:
     train: TrainConfig = TrainConfig(epochs=1000, learning_rate=1e-3)
     grippers: tuple[float, ...] = TEST_GRIPPERS
     end_keypoints: int = 2
+    end_steps: int = 1
 
     def __post_init__(self):
         for m in self.methods:
@@ -98,6 +100,8 @@ class PickingConfig:
         if self.end_keypoints not in (1, 2):
             raise ConfigError(f"end_keypoints must be 1 (the tool point) or 2 (and the last joint), got "
                               f"{self.end_keypoints}")
+        if isinstance(self.end_steps, bool) or not isinstance(self.end_steps, int) or not 1 <= self.end_steps <= 14:
+            raise ConfigError(f"end_steps must be a whole number in 1..14, got {self.end_steps!r}")
         if self.demo_scenes < SHOTS:
             raise ConfigError(f"demo_scenes {self.demo_scenes} must be at least {SHOTS}")
         if self.train.meta_batch > self.fleet:
@@ -233,9 +237,14 @@ def task_data(cfg: PickingConfig, data: dict, latents: np.ndarray) -> TaskData:
     fleet = picking_fleet(cfg.fleet, seed=cfg.seed)
     tau = np.stack([normalize(r, data["fleet_q"][i]) for i, r in enumerate(fleet)])
     home, half = (np.stack(a) for a in zip(*(scales(r) for r in fleet)))
-    ends = np.stack([end_keypoints(r, data["fleet_q"][i, :, -1], cfg.end_keypoints) for i, r in enumerate(fleet)])
-    if cfg.end_keypoints == 1:
-        ends = ends[:, :, 0]
+    if cfg.end_steps > 1:  # (R, N, S, P, 3): the keypoints of the last S commands
+        ends = np.stack([end_keypoints(r, data["fleet_q"][i, :, -cfg.end_steps:], cfg.end_keypoints)
+                         for i, r in enumerate(fleet)])
+    else:
+        ends = np.stack([end_keypoints(r, data["fleet_q"][i, :, -1], cfg.end_keypoints)
+                         for i, r in enumerate(fleet)])
+        if cfg.end_keypoints == 1:
+            ends = ends[:, :, 0]
     alpha = np.broadcast_to(latents[None], (cfg.fleet, *latents.shape))
     return TaskData(alpha, tau, data["fleet_ok"].astype(np.float32), kin=stack_params(fleet), home=home, half=half,
                     ends=ends)
@@ -393,7 +402,8 @@ class PickingRun:
     def method_fp(self, method: str) -> dict:
         c = config_dict(self.cfg)
         return {"policy": self.fp["policy"], "method": method, "train": c["train"], "seeds": c["seeds"],
-                "restarts": c["restarts"], "end_keypoints": c["end_keypoints"]}
+                "restarts": c["restarts"], "end_keypoints": c["end_keypoints"],
+                **({"end_steps": c["end_steps"]} if c["end_steps"] != 1 else {})}
 
     def method(self, method: str, data: dict, latents: dict):
         ck = self.out / "models" / method
