@@ -26,23 +26,22 @@ from armfleet.models.decoder import decode
 from armfleet.models.normalize import normalize, scales
 from armfleet.models.vae import VAEConfig, encode, init_vae
 from armfleet.picking.cnn import init_cnn, predict_latents
-from armfleet.picking.experiment import load_data
-from armfleet.picking.ik import grasp_motion, lift_motion
+from armfleet.picking.experiment import load_data, pick_all
+from armfleet.picking.ik import grasp_motion
 from armfleet.picking.robot import picking_robot
-from armfleet.picking.sim import PickSim
 from armfleet.robots.kinematics import chain_frames
 from armfleet.rollout import executed_commands
 
 
 def measure(robot, scenes, commands) -> dict:
-    """Success, collisions, grasp-point error and tool tilt of commands (E, 14, 7) in ``scenes``."""
+    """Success, collisions, grasp-point error and tool tilt of commands (E, 14, 7) of the reference ``robot`` in
+    ``scenes``."""
     grasps = np.array([s.grasp_point for s in scenes])
     frames = chain_frames(robot.kin_params(), commands[:, -1], np)
     miss = frames.points[:, -1] - grasps
     tilt = np.degrees(np.arccos(np.clip(-frames.tip_rot[:, 2, 2], -1, 1)))
-    lifts = lift_motion(robot, commands[:, -1])
-    picks = [PickSim(robot, s).run(c, lift) for s, c, lift in zip(scenes, commands, lifts)]
-    return {"success": np.mean([p.success for p in picks]), "collisions": np.mean([p.collision for p in picks]),
+    picks = pick_all(0.0, scenes, commands[None])[0]  # the run's evaluation physics (nominal controller)
+    return {"success": np.mean([p["success"] for p in picks]), "collisions": np.mean([p["collision"] for p in picks]),
             "xy_cm": 100 * np.linalg.norm(miss[:, :2], axis=1).mean(), "z_sd_cm": 100 * miss[:, 2].std(),
             "tilt_deg": tilt.mean()}
 

@@ -237,14 +237,12 @@ def task_data(cfg: PickingConfig, data: dict, latents: np.ndarray) -> TaskData:
     fleet = picking_fleet(cfg.fleet, seed=cfg.seed)
     tau = np.stack([normalize(r, data["fleet_q"][i]) for i, r in enumerate(fleet)])
     home, half = (np.stack(a) for a in zip(*(scales(r) for r in fleet)))
-    if cfg.end_steps > 1:  # (R, N, S, P, 3): the keypoints of the last S commands
-        ends = np.stack([end_keypoints(r, data["fleet_q"][i, :, -cfg.end_steps:], cfg.end_keypoints)
-                         for i, r in enumerate(fleet)])
-    else:
-        ends = np.stack([end_keypoints(r, data["fleet_q"][i, :, -1], cfg.end_keypoints)
-                         for i, r in enumerate(fleet)])
-        if cfg.end_keypoints == 1:
-            ends = ends[:, :, 0]
+    # (R, N, S, P, 3): the keypoints of the last S commands; with S = 1 the last command's (R, N, P, 3), and with
+    # P = 1 too the tool point (R, N, 3), the shapes end_loss reads as a pose or a point target
+    ends = np.stack([end_keypoints(r, data["fleet_q"][i, :, -cfg.end_steps:], cfg.end_keypoints)
+                     for i, r in enumerate(fleet)])
+    if cfg.end_steps == 1:
+        ends = ends[:, :, 0, 0] if cfg.end_keypoints == 1 else ends[:, :, 0]
     alpha = np.broadcast_to(latents[None], (cfg.fleet, *latents.shape))
     return TaskData(alpha, tau, data["fleet_ok"].astype(np.float32), kin=stack_params(fleet), home=home, half=half,
                     ends=ends)
@@ -403,6 +401,7 @@ class PickingRun:
         c = config_dict(self.cfg)
         return {"policy": self.fp["policy"], "method": method, "train": c["train"], "seeds": c["seeds"],
                 "restarts": c["restarts"], "end_keypoints": c["end_keypoints"],
+                # end_steps only where it is not 1: runs made before the setting existed (S = 1) still resume
                 **({"end_steps": c["end_steps"]} if c["end_steps"] != 1 else {})}
 
     def method(self, method: str, data: dict, latents: dict):

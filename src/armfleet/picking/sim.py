@@ -65,16 +65,13 @@ class PickSim:
         self.target_geom = ids(mujoco.mjtObj.mjOBJ_GEOM, "obj0")
         self.target_body = ids(mujoco.mjtObj.mjOBJ_BODY, "obj0")
         self.pads = {ids(mujoco.mjtObj.mjOBJ_GEOM, "pad_r"), ids(mujoco.mjtObj.mjOBJ_GEOM, "pad_l")}
-        self.gripper_geoms = self.pads | {ids(mujoco.mjtObj.mjOBJ_GEOM, "palm")}
         self.table = ids(mujoco.mjtObj.mjOBJ_GEOM, "table")
         self.tool = ids(mujoco.mjtObj.mjOBJ_SITE, "tool")
-        self._gripper = np.array(sorted(self.gripper_geoms))
+        self._gripper = np.array(sorted(self.pads | {ids(mujoco.mjtObj.mjOBJ_GEOM, "palm")}))
 
     def _table_force(self) -> float:
         geom = self.data.contact.geom[:self.data.ncon]
-        g = self._gripper
-        hit = np.flatnonzero(((geom == self.table).any(axis=1))
-                             & ((geom == g[0]) | (geom == g[1]) | (geom == g[2])).any(axis=1))
+        hit = np.flatnonzero((geom == self.table).any(axis=1) & np.isin(geom, self._gripper).any(axis=1))
         worst, force = 0.0, np.zeros(6)
         for i in hit:
             self.mujoco.mj_contactForce(self.model, self.data, int(i), force)
