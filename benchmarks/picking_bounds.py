@@ -6,7 +6,8 @@ and CNN); trains nothing of the run.
 
 Rows: the VAE decoder on the CNN's latents (the run's no-adaptation policy on the +0 cm gripper); the oracle on
 the CNN's latents with the trajectory loss alone, with the tool-point term (weight 1) and with the tool-pose term
-(the last joint's origin and the tool point, weight 3: the picking meta-training's setting); the oracle on ideal
+(the last joint's origin and the tool point, weight 3) at the last command and over the last 5 (the picking
+meta-training's setting, ``end_steps`` 5); the oracle on ideal
 latents (the VAE encoder's means of the true motions to each scene: perfect perception); the scripted motion.
 
 Usage: python benchmarks/picking_bounds.py --run DIR [--scenes 200]
@@ -67,6 +68,7 @@ def main():
     kin = robot.kin_params(np.float32)
     tool = EndTarget(kin, home, half, robot.fk(data["ref_q"][:, -1]))
     pose = EndTarget(kin, home, half, end_keypoints(robot, data["ref_q"][:, -1]))
+    path = EndTarget(kin, home, half, end_keypoints(robot, data["ref_q"][:, -5:]))  # (N, 5, 2, 3)
 
     def oracle(alpha_train, alpha_eval, end=None, weight=0.0):
         phi = train_oracle(alpha_train, tau, ok.astype(np.float32), key=jax.random.PRNGKey(0),
@@ -79,6 +81,7 @@ def main():
         "oracle, CNN latents, trajectory loss": oracle(latents["train"], latents["eval"]),
         "oracle, CNN latents, + tool-point term (1)": oracle(latents["train"], latents["eval"], tool, 1.0),
         "oracle, CNN latents, + tool-pose term (3)": oracle(latents["train"], latents["eval"], pose, 3.0),
+        "oracle, CNN latents, + tool-pose term, last 5 (3)": oracle(latents["train"], latents["eval"], path, 3.0),
         "oracle, ideal latents, trajectory loss": oracle(ideal_train, ideal_eval),
     }
     print(f"reference gripper, {len(scenes)} evaluation scenes of {args.run}")

@@ -46,11 +46,27 @@ def test_scenarios_never_train_on_test_robots():
         assert sum(robots[i].platform == excluded for i in s.train) == 10
 
 
-def test_tiny_preset_end_to_end(tmp_path):
+def test_tiny_preset_end_to_end_after_an_interruption(tmp_path):
+    # one tiny run serves both checks (the pipeline's outputs, and resuming without redoing units): it is killed
+    # as soon as its first unit is written, then rerun to the end
     out = tmp_path / "run"
-    run = subprocess.run([ARMFLEET, "reproduce", "--out", str(out), *TINY], capture_output=True, text=True)
+    args = [ARMFLEET, "reproduce", "--out", str(out), *TINY, "--ablation", "ours-paper"]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    first = out / "units" / "a" / "ours" / "seed-0" / "eval.json"
+    assert sigkill_when(proc, first, poll=0.2), "the first unit never finished"
+    assert not (out / "results.json").exists(), "the run finished before it could be interrupted"
+    stamp = first.stat().st_mtime_ns
+    data_stamp = (out / "data" / "manifest.json").stat().st_mtime_ns
+    run = subprocess.run(args, capture_output=True, text=True)
     assert run.returncode == 0, run.stderr[-2000:]
+    assert first.stat().st_mtime_ns == stamp
+    assert (out / "data" / "manifest.json").stat().st_mtime_ns == data_stamp
+    assert "a/ours/seed-0: done, skipped" in run.stderr and "dataset: done, skipped" in run.stderr
+    assert not list(out.rglob(".*.tmp")) and not list(out.rglob(".model.*"))
     results = json.loads((out / "results.json").read_text())
+    # the ablation row: ours under the paper's protocol, trained in (b) beside the run's ours
+    assert results["ablation"]["ours-paper"]["mean_cm"] > 0 and (out / "units" / "b" / "ours-paper").is_dir()
+    assert "## Ablation" in (out / "report.md").read_text()
     assert results["preset"] == "quick" and results["commit"]
     assert set(results["scenarios"]) == {"a", "b", "c", "d10", "d20"}
     for scenario, result in results["scenarios"].items():
@@ -84,26 +100,3 @@ def test_tiny_preset_end_to_end(tmp_path):
     assert "## Calibration of the uncertainty" in report and "smoke run" in report
     assert "run: " not in run.stdout  # progress goes to stderr, results to stdout
     assert "mean reaching error" in run.stdout
-
-
-def test_interrupted_run_resumes_without_redoing_units(tmp_path):
-    out = tmp_path / "run"
-    args = [ARMFLEET, "reproduce", "--out", str(out), *TINY, "--scenarios", "a,b", "--methods", "ours,maml",
-            "--ablation", "ours-paper"]
-    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    first = out / "units" / "a" / "ours" / "seed-0" / "eval.json"
-    assert sigkill_when(proc, first, poll=0.2), "the first unit never finished"
-    assert not (out / "results.json").exists(), "the run finished before it could be interrupted"
-    stamp = first.stat().st_mtime_ns
-    data_stamp = (out / "data" / "manifest.json").stat().st_mtime_ns
-    rerun = subprocess.run(args, capture_output=True, text=True)
-    assert rerun.returncode == 0, rerun.stderr[-2000:]
-    assert first.stat().st_mtime_ns == stamp
-    assert (out / "data" / "manifest.json").stat().st_mtime_ns == data_stamp
-    assert "a/ours/seed-0: done, skipped" in rerun.stderr and "dataset: done, skipped" in rerun.stderr
-    results = json.loads((out / "results.json").read_text())
-    assert results["scenarios"]["b"]["methods"]["maml"]["mean_cm"] > 0
-    # the ablation row: ours under the paper's protocol, trained in (b) beside the run's ours
-    assert results["ablation"]["ours-paper"]["mean_cm"] > 0 and (out / "units" / "b" / "ours-paper").is_dir()
-    assert "## Ablation" in (out / "report.md").read_text()
-    assert not list(out.rglob(".*.tmp")) and not list(out.rglob(".model.*"))

@@ -110,14 +110,17 @@ class PickingConfig:
 
 PRESETS = {
     # the paper's sizes (Sec. V-D): 100 simulated YuMis, 4 test grippers, 5 demonstrations, 20 sampled policies;
-    # 1000 epochs as in reaching; 3 training seeds; 200 evaluation scenes per gripper (the paper: 20 real picks)
+    # 3000 epochs; 3 training seeds; 200 evaluation scenes per gripper (the paper: 20 real picks)
     # the task-space term on the tool pose (end_keypoints 2) with weight 3 and a cosine schedule: measured against the
-    # tool point alone on the previous release's paper run (see task_data)
+    # tool point alone on the previous release's paper run (see task_data); over the last 5 commands (end_steps 5: the
+    # descent too), measured on that run's data, sub-policy and latents against the last command alone
     "paper": PickingConfig(train_scenes=3000, vae=VAEConfig(steps=4000), cnn=CNNConfig(epochs=16),
-                           train=TrainConfig(epochs=3000, learning_rate=1e-3, end_weight=3.0, schedule="cosine")),
+                           train=TrainConfig(epochs=3000, learning_rate=1e-3, end_weight=3.0, schedule="cosine"),
+                           end_steps=5),
     # a smoke run of the whole pipeline in a few minutes on 2 cores (1 seed, 600 images, 150 epochs, 40 scenes per
     # gripper): its numbers say nothing about the method
-    "quick": PickingConfig(restarts=1, fleet=30, train_scenes=600, fleet_targets=100, eval_scenes=40, seeds=1,
+    "quick": PickingConfig(restarts=1, end_steps=5, fleet=30, train_scenes=600, fleet_targets=100, eval_scenes=40,
+                           seeds=1,
                            vae=VAEConfig(steps=1500), cnn=CNNConfig(epochs=6),
                            em=PickEMConfig(iterations=2, scenes=8, samples=4),
                            train=TrainConfig(epochs=150, meta_batch=8, learning_rate=1e-3, end_weight=3.0,
