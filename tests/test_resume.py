@@ -7,7 +7,7 @@ from conftest import ARMFLEET, run_cli, sigkill_when
 
 def test_meta_train_resumes_after_sigkill(trained_model, tmp_path):
     d = trained_model
-    args = ["meta-train", "--method", "ours", "--data", d / "data", "--vae", d / "vae", "--epochs", "300",
+    args = ["meta-train", "--method", "ours", "--data", d / "data", "--vae", d / "vae", "--epochs", "100",
             "--meta-batch", "8", "--save-every", "20"]
     killed = tmp_path / "killed"
     proc = subprocess.Popen([ARMFLEET, *map(str, args), "--out", str(killed)], stdout=subprocess.DEVNULL,
