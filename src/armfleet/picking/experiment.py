@@ -113,7 +113,7 @@ PRESETS = {
     # 3000 epochs; 3 training seeds; 200 evaluation scenes per gripper (the paper: 20 real picks)
     # the task-space term on the tool pose (end_keypoints 2) with weight 3 and a cosine schedule: measured against the
     # tool point alone on the previous release's paper run (see task_data); over the last 5 commands (end_steps 5: the
-    # descent too), measured on that run's data, sub-policy and latents against the last command alone
+    # descent too): 91.5-92.7% per gripper against 60-69% at paper size, same data and CNN (results/picking)
     "paper": PickingConfig(train_scenes=3000, vae=VAEConfig(steps=4000), cnn=CNNConfig(epochs=16),
                            train=TrainConfig(epochs=3000, learning_rate=1e-3, end_weight=3.0, schedule="cosine"),
                            end_steps=5),
