@@ -18,7 +18,7 @@ from armfleet.checkpoint import load_checkpoint
 from armfleet.meta.baselines import best_sample
 from armfleet.meta.methods import MethodConfig, adapt_samples, init, predict_many
 from armfleet.picking.cnn import init_cnn, predict_latents
-from armfleet.picking.experiment import PRESETS, STREAM, demonstrations, load_data, pick_all
+from armfleet.picking.experiment import PRESETS, demonstrations, eval_key, load_data, pick_all
 from armfleet.picking.robot import picking_robot
 from armfleet.rollout import executed_commands
 
@@ -66,9 +66,7 @@ def main():
         robot = picking_robot(gripper)
         support, _ = demonstrations(robot, data, latents["demo"])
         # the run's evaluation key of this gripper, and ours' row (the first method)
-        key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(CFG.seed), STREAM["adapt"]),
-                                 int(round(gripper * 1000)) + 100)
-        key = jax.random.fold_in(key, 0)
+        key = jax.random.fold_in(eval_key(jax.random.PRNGKey(CFG.seed), gripper), 0)
         for name, (samples, steps, how) in VARIANTS.items():
             jobs.append((run, gripper, variant_commands(params, robot, support, latents["eval"], key, samples, steps,
                                                         how)))

@@ -16,7 +16,7 @@ import numpy as np
 
 from armfleet.checkpoint import load_checkpoint
 from armfleet.picking.cnn import init_cnn, predict_latents
-from armfleet.picking.experiment import (PRESETS, STREAM, demonstrations, load_data, meta_train, pick_all,
+from armfleet.picking.experiment import (PRESETS, demonstrations, eval_key, load_data, meta_train, pick_all,
                                          policy_commands, task_data)
 from armfleet.picking.robot import picking_robot
 
@@ -42,9 +42,8 @@ def main():
     for g in (0.0, 0.02):
         robot = picking_robot(g)
         support, _ = demonstrations(robot, data, lat["demo"])
-        key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(cfg.seed), STREAM["adapt"]),
-                                 int(round(g * 1000)) + 100)
-        cmds = policy_commands(cfg, "ours", params, robot, support, lat["eval"], jax.random.fold_in(key, 0))
+        key = jax.random.fold_in(eval_key(jax.random.PRNGKey(cfg.seed), g), 0)  # ours' row of the run's evaluation
+        cmds = policy_commands(cfg, "ours", params, robot, support, lat["eval"], key)
         picks = pick_all(g, data["scenes"]["eval"], cmds)
         rates = [100 * np.mean([p["success"] for p in r]) for r in picks]
         print(name, f"gripper {100 * g:+.0f} cm success per seed", np.round(rates, 1).tolist(),

@@ -251,6 +251,12 @@ def task_data(cfg: PickingConfig, data: dict, latents: np.ndarray) -> TaskData:
                     ends=ends)
 
 
+def eval_key(key: jax.Array, gripper: float) -> jax.Array:
+    """The adaptation key of one test gripper (m) from the run key: row r of the evaluation (a method) adapts
+    with ``fold_in(eval_key(...), r)`` and its seed s with a further ``fold_in(., s)`` (:func:`policy_commands`)."""
+    return jax.random.fold_in(jax.random.fold_in(key, STREAM["adapt"]), int(round(gripper * 1000)) + 100)
+
+
 def restart_keys(key: jax.Array, seeds: int, restarts: int) -> jax.Array:
     """Keys (seeds * restarts,) of the meta-trainings, seed-major: restart 0 of seed s is ``fold_in(k, s)`` (what a
     run without restarts trains), restart r > 0 is ``fold_in(fold_in(k, s), 1000 + r)``."""
@@ -442,7 +448,7 @@ class PickingRun:
         demonstrations (the best kept), no adaptation, and the scripted motion."""
         robot = picking_robot(gripper)
         support, demo_idx = demonstrations(robot, data, latents["demo"])
-        key = jax.random.fold_in(jax.random.fold_in(self.key, STREAM["adapt"]), int(round(gripper * 1000)) + 100)
+        key = eval_key(self.key, gripper)
         rows, commands = [], []
         for name, params in methods.items():
             c = policy_commands(self.cfg, name, params, robot, support, latents["eval"],
