@@ -16,6 +16,7 @@ _OWN_CACHE = tempfile.mkdtemp(prefix="armfleet-test-xla-")  # unused where the v
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", _OWN_CACHE)
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
+os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(1 << 30))  # the mode the CLI uses (cli/main.py)
 
 import numpy as np  # noqa: E402  (after the cache settings, which must precede JAX)
 import pytest  # noqa: E402

@@ -59,3 +59,33 @@ def test_presets_say_their_size_and_time():
                          env={**os.environ, "COLUMNS": "250"})
     text = " ".join(run.stdout.split())
     assert re.search(r"quick: .*robots.*min", text) and re.search(r"paper: .*400 robots.*min", text)
+
+
+def test_compilation_cache_entries_without_access_time_are_repaired(tmp_path):
+    """An entry written without a size limit (no -atime file) breaks JAX 0.10's bounded cache: every later write
+    fails in its eviction pass. The CLI gives such entries an access time before JAX uses the cache."""
+    from jax._src.lru_cache import LRUCache
+
+    from armfleet.cli.main import add_missing_access_times
+
+    (tmp_path / "old-cache").write_bytes(b"x" * 10)
+    cache = LRUCache(str(tmp_path), max_size=1 << 20)
+    with pytest.raises(FileNotFoundError):
+        cache.put("new", b"y" * 10)
+    assert add_missing_access_times(tmp_path) == 1
+    assert (tmp_path / "old-atime").read_bytes() == bytes(8)
+    cache.put("new", b"y" * 10)
+    assert cache.get("new") == b"y" * 10 and add_missing_access_times(tmp_path) == 0
+
+
+def test_reproduce_ablation_option_none_all_or_a_list():
+    from armfleet.cli.reproduce import Reproduce
+    from armfleet.eval.reproduce import PAPER_ABLATION, VARIANTS
+
+    def ablation(value):
+        return Reproduce(out=Path("unused"), preset="paper", ablation=value).config().ablation
+
+    assert ablation(None) == PAPER_ABLATION  # the preset's rows
+    assert ablation("none") == () and ablation("") == ()
+    assert ablation("all") == tuple(VARIANTS)
+    assert ablation("ours-paper, ours-cosine") == ("ours-paper", "ours-cosine")

@@ -119,6 +119,31 @@ def test_every_method_trains_and_predicts(tiny_fleet):
         assert pred.shape == (5, 98) and losses.shape == (20,) and np.all(np.isfinite(losses))
 
 
+def test_blr_meta_trains_as_ours_then_fits_only_its_ratio_and_noise(tiny_fleet):
+    """blr is ours' training bit for bit, then a calibration that moves only log_ratio and log_noise and lowers
+    the calibration loss (the posterior mean's outer loss + the predictive NLL) on the training robots."""
+    from armfleet.meta.train import _loss, query_size
+
+    _, _, _, data = tiny_fleet
+    tcfg, ids = TrainConfig(epochs=20, meta_batch=4, learning_rate=1e-3), np.arange(8)
+    ours = meta_train(MethodConfig(method="ours"), tcfg, data, ids, key=jax.random.PRNGKey(0))
+    cfg = MethodConfig(method="blr")
+    blr = meta_train(cfg, tcfg, data, ids, key=jax.random.PRNGKey(0))
+    for name, value in ours.items():
+        jax.tree_util.tree_map(lambda x, y: np.testing.assert_array_equal(np.asarray(x), np.asarray(y),
+                                                                          err_msg=name), blr[name], value)
+    start = {**ours, "log_ratio": jnp.asarray(0.0, jnp.float32), "log_noise": jnp.full(98, -4.0, jnp.float32)}
+    assert float(blr["log_ratio"]) != 0.0 and not np.allclose(np.asarray(blr["log_noise"]), -4.0)
+    fdata = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), data)
+    n_query = query_size(tcfg, fdata)
+    keys = jax.random.split(jax.random.PRNGKey(7), 8)  # draws the calibration never saw
+    before = np.mean([float(_loss(start, k, fdata, jnp.asarray(ids), cfg, tcfg, n_query, calibrating=True))
+                      for k in keys])
+    after = np.mean([float(_loss(blr, k, fdata, jnp.asarray(ids), cfg, tcfg, n_query, calibrating=True))
+                     for k in keys])
+    assert after < before
+
+
 def test_em_raises_the_mean_reward(tiny_fleet):
     _, ref, vae, _ = tiny_fleet
     rewards = []

@@ -121,7 +121,8 @@ def test_tiny_reproduce_grid_through_ray_equals_local(cluster, tmp_path):
     cfg = quick.__class__(
         data=GenerateConfig(per_platform=22, targets=TargetConfig(count=24)), vae=VAEConfig(steps=200),
         policy=PolicyConfig(iterations=10), train=quick.train.__class__(epochs=2, meta_batch=8, learning_rate=1e-3),
-        methods=("ours", "maml"), scenarios=("b",), n_test=2, oracle=dataclasses.replace(quick.oracle, steps=100),
+        methods=("ours", "maml", "blr"), scenarios=("b",), n_test=2,
+        oracle=dataclasses.replace(quick.oracle, steps=100),
         seeds=2)  # otherwise test_reproduce's TINY, so that the programs compiled here serve it (conftest's cache)
     local = reproduce(tmp_path / "local", cfg, preset="quick")
     shutil.copytree(tmp_path / "local", tmp_path / "ray")  # same data, VAE and sub-policy: only the grid reruns
@@ -131,9 +132,12 @@ def test_tiny_reproduce_grid_through_ray_equals_local(cluster, tmp_path):
     marker = tmp_path / "ray" / "armfleet-output.json"
     marker.write_text(json.dumps({**json.loads(marker.read_text()), "complete": False}))
     through_ray = reproduce(tmp_path / "ray", cfg, preset="quick", executor=cluster)
-    for method in ("ours", "maml", "no_adapt", "oracle", "calibrated_ik"):
+    for method in ("ours", "maml", "blr", "no_adapt", "oracle", "calibrated_ik"):
         a = local["scenarios"]["b"]["methods"][method]
         b = through_ray["scenarios"]["b"]["methods"][method]
         assert b == a, method
     assert len(local["scenarios"]["b"]["methods"]["ours"]["seeds"]["mean_cm"]) == 2
+    # blr's policy is its posterior mean (one per robot and seed); its 20 posterior draws give its region
+    blr = json.loads((tmp_path / "ray" / "units" / "b" / "blr" / "seed-0" / "eval.json").read_text())["per_robot"]
+    assert all(len(r["per_policy_cm"]) == 1 and 0 <= r["coverage90"] <= 1 for r in blr.values())
     assert (tmp_path / "ray" / "models" / "b-ours" / "config.json").exists()

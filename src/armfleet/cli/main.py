@@ -47,9 +47,14 @@ def use_compilation_cache() -> str | None:
         Path(path).mkdir(parents=True, exist_ok=True)
     except OSError:  # a read-only home: run without the cache
         return None
+    # in the environment, so that Ray workers use the cache in the same mode: a worker without the size limit
+    # writes entries without the access-time files that a bounded process's eviction reads
     for name, value in (("JAX_COMPILATION_CACHE_DIR", path), ("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0"),
-                        ("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")):
+                        ("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0"),
+                        ("JAX_COMPILATION_CACHE_MAX_SIZE", str(1 << 30))):  # least recently used go past 1 GiB
         os.environ.setdefault(name, value)
+    if int(os.environ["JAX_COMPILATION_CACHE_MAX_SIZE"]) > 0:
+        add_missing_access_times(Path(path))
     import jax
 
     jax.config.update("jax_compilation_cache_dir", path)
@@ -57,9 +62,26 @@ def use_compilation_cache() -> str | None:
                       float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
     jax.config.update("jax_persistent_cache_min_entry_size_bytes",
                       int(os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"]))
-    if "JAX_COMPILATION_CACHE_MAX_SIZE" not in os.environ:  # least recently used programs go past 1 GiB
-        jax.config.update("jax_compilation_cache_max_size", 1 << 30)
+    jax.config.update("jax_compilation_cache_max_size", int(os.environ["JAX_COMPILATION_CACHE_MAX_SIZE"]))
     return path
+
+
+def add_missing_access_times(path: Path) -> int:
+    """Give every entry of the compilation cache at ``path`` that lacks its ``-atime`` file one that makes it the
+    least recently used. Entries written without a size limit have none (older armfleet's Ray workers wrote
+    them), and JAX 0.10's eviction, which reads every entry's access time, then fails on each later write with
+    "Error writing persistent compilation cache entry" (fixed upstream in jax-ml/jax#39883). Returns how many
+    were added."""
+    added = 0
+    try:
+        for entry in path.glob("*-cache"):
+            atime = entry.with_name(entry.name.removesuffix("-cache") + "-atime")
+            if not atime.exists():
+                atime.write_bytes((0).to_bytes(8, "little"))
+                added += 1
+    except OSError:  # a cache we cannot write to: JAX warns and runs without it
+        pass
+    return added
 
 
 def main(argv: list[str] | None = None) -> int:

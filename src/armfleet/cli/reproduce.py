@@ -56,7 +56,7 @@ class Reproduce:
     """comma-separated subset of a,b,c,d10,d20"""
     ablation: Annotated[str | None, tyro.conf.arg(metavar="LIST")] = None
     """the ablation study: comma-separated variants of ours trained in scenario (b) beside it (ours-paper is the
-    paper's protocol), or all; see armfleet.eval.reproduce.VARIANTS"""
+    paper's protocol), all, or none; see armfleet.eval.reproduce.VARIANTS"""
     labels: Annotated[Literal["encoder", "policy"] | None, tyro.conf.arg(metavar="{encoder,policy}")] = None
     """override how the meta-learners' trajectories get their action latents: encoder (the paper's Sec. IV-D)
     or policy (alpha' = pi(end position))"""
@@ -115,9 +115,10 @@ class Reproduce:
         changes["train"] = train
         if self.labels is not None:
             changes["labels"] = self.labels
-        if self.ablation:
+        if self.ablation is not None:  # "" or "none": no ablation rows
             names = [v.strip() for v in self.ablation.split(",") if v.strip()]
-            changes["ablation"] = tuple(VARIANTS) if names == ["all"] else tuple(names)
+            changes["ablation"] = (tuple(VARIANTS) if names == ["all"] else () if names in ([], ["none"])
+                                   else tuple(names))
         if self.n_test is not None:
             changes["n_test"] = self.n_test
         if self.vae_steps is not None:

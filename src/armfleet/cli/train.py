@@ -146,8 +146,8 @@ class MetaTrain:
     resumes from its last saved state when run again with the same options."""
 
     method: Literal["ours", "maml", "versa", "avi", "blr"]
-    """the meta-learner: the paper's ours, MAML, VERSA, AVI, or blr (ours with a closed-form Bayesian last-layer
-    step, armfleet.meta.methods.blr_posterior)"""
+    """the meta-learner: the paper's ours, MAML, VERSA, AVI, or blr (ours followed by a closed-form Bayesian
+    last-layer step whose prior and noise are fitted on the training robots, armfleet.meta.methods.blr_posterior)"""
     data: Path
     """a dataset directory (`armfleet generate`)"""
     vae: Path

@@ -147,7 +147,9 @@ def _protocol(cfg: dict) -> str:
                      "kinematics, in units of 1 cm; adaptation to a novel robot still uses only its 5 "
                      "demonstrations (`ours-paper` in the ablation is the paper's loss alone)")
     if cfg.get("labels") == "policy":
-        parts.append("trajectories are labelled with alpha' = pi(end position) instead of the encoder's latents")
+        parts.append("the meta-learners' trajectories are labelled with alpha' = pi(end position), the latents "
+                     "the decoders are driven by at run time, instead of the encoder's (Sec. IV-D; "
+                     "`ours-encoder-labels` in the ablation)")
     if train.get("learning_rate") != 1e-4:
         parts.append(f"Adam at {train['learning_rate']:g} instead of 1e-4 (chosen on the training loss of (b))")
     if train.get("max_steps"):
@@ -170,10 +172,10 @@ def coverage_section(results: dict) -> list[str]:
         return []
     md = ["## Calibration of the uncertainty", "",
           "Share of the held-out goals of the novel robots that lie inside the method's 90% predictive region: the "
-          "90% ellipsoid of a Gaussian fitted to the executed end positions of its 20 sampled policies (over robots "
-          "and training seeds). A calibrated method covers about 90%; a method whose samples agree with each other "
-          "but miss the goal covers few, and its spread says nothing about its error. MAML and the references give "
-          "one solution and no region.", "",
+          "90% ellipsoid of a Gaussian fitted to the executed end positions of its 20 sampled policies (blr: its "
+          "20 posterior draws; over robots and training seeds). A calibrated method covers about 90%; a method "
+          "whose samples agree with each other but miss the goal covers few, and its spread says nothing about its "
+          "error. MAML and the references give one solution and no region.", "",
           "| method | " + " | ".join(scenarios) + " |", "|---|" + "---|" * len(scenarios)]
     for m in methods:
         cells = []
@@ -232,8 +234,11 @@ def write_report(out: Path, results: dict, raw: dict) -> None:
            "interval over those samples. The interval is over the 20 policies sampled from a training (pooled over "
            f"the {cfg.get('seeds', 1)} training seed(s)): it shows the model's own spread; the spread across "
            "training seeds is the 'per seed' column where there are several (`--seeds N`). MAML, "
-           "no-adaptation, the oracle and calibrated IK give one solution (no interval). The lowest mean of the "
-           "meta-learners is in bold.", "",
+           "no-adaptation, the oracle and calibrated IK give one solution (no interval); so does blr (beyond the "
+           "paper: ours followed by the exact Bayesian posterior of the decoder's last layer given the 5 "
+           "demonstrations, its prior-to-noise ratio and noise scales fitted on the training robots), whose policy "
+           "is the posterior mean (its interval: over the training seeds) and whose 20 posterior draws give its "
+           "predictive region (the calibration section). The lowest mean of the meta-learners is in bold.", "",
            "No adaptation drives every robot with the reference robot's own decoder (the nominal YuMi's), so it is "
            "close to right on YuMi variants and far off on the other platforms. The oracle is a decoder of the same "
            "938 parameters fitted to all of the test robot's trajectories, to convergence (Adam on a cosine "

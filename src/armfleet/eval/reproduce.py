@@ -78,15 +78,19 @@ VARIANTS: dict[str, Variant] = {
                           train=(("end_weight", 0.0),), labels="encoder"),
     "ours-policy-labels": Variant("ours", "labels alpha' = pi(end position) instead of the encoder's",
                                   labels="policy"),
+    "ours-encoder-labels": Variant("ours", "the paper's encoder labels (Sec. IV-D) instead of alpha' = pi(end)",
+                                   labels="encoder"),
     "ours-end-0.1": Variant("ours", "task-space weight 0.1 instead of 1", train=(("end_weight", 0.1),)),
     "ours-3000-steps": Variant("ours", "a quarter of the budget: 3,000 steps (250 epochs)",
                                train=(("max_steps", 3000),)),
     "ours-meta-sgd": Variant("ours", "a learned inner learning rate per parameter (Meta-SGD)",
                              method=(("meta_sgd", True),)),
     "ours-3-steps": Variant("ours", "3 inner gradient steps instead of 1", method=(("inner_steps", 3),)),
+    "ours-cosine": Variant("ours", "the learning rate decayed on a cosine schedule to 1% at the last step",
+                           train=(("schedule", "cosine"),)),
 }
 #: the ablation of the paper preset (the rows that fit its time budget)
-PAPER_ABLATION = ("ours-paper", "ours-policy-labels", "ours-3000-steps")
+PAPER_ABLATION = ("ours-paper", "ours-encoder-labels", "ours-3000-steps")
 #: the output kind of a run directory (armfleet.io)
 RUN_KIND = "reproduce-run"
 #: named stream of the training seeds: seed k > 0 uses fold_in(run key, SEED_STREAM + k)
@@ -157,13 +161,15 @@ PRESETS = {
     # deviation: Adam 1e-3, not 1e-4 (at 1e-4 the training-query loss of scenario (b) was still falling at epoch
     # 1000: 0.0307 against 0.0235 at 1e-3; chosen on the training loss only, never on test robots)
     # Beyond the paper, measured in scenario (b) over 3 training seeds (the ablation section of the report): the
-    # task-space term of the outer loss (end_weight 1, TrainConfig's default). 3 training seeds. For time on 2
+    # task-space term of the outer loss (end_weight 1, TrainConfig's default), and the meta-learners' latent labels
+    # alpha' = pi(end position) (labels "policy"; over 3 seeds ours 1.39/1.08/1.21 -> 1.13/0.95/1.14 cm in (b),
+    # 1.51/1.56/1.48 -> 1.16/1.19/1.35 in (a), on the data of this preset). 3 training seeds. For time on 2
     # cores (about an hour as it is), c and d train 1,000 steps (111 epochs) instead of 1000 epochs, the same for
     # every method (they are 12 trainings per method and seed), and (d) is run with 20 robots of the held-out
     # platform (d20); --scenarios a,b,c,d10,d20 adds d10.
     "paper": ReproduceConfig(train=TrainConfig(learning_rate=1e-3), methods=(*PAPER_METHODS, "blr"),
                              scenarios=("a", "b", "c", "d20"), transfer_max_steps=1000, ablation=PAPER_ABLATION,
-                             seeds=3),
+                             seeds=3, labels="policy"),
     # a few minutes on 2 cores: 4 x 24 robots (d20 needs 20 besides the novel ones), 60 targets, 500 extra
     # reference targets, 150 epochs at meta-batch 8 and learning rate 1e-3, 2 novel robots per platform: a
     # smoke run of the whole protocol, far too short a training for the paper's numbers
@@ -361,9 +367,13 @@ class Run:
                 n = 1 if REGISTRY[mcfg.method].single_solution else self.cfg.samples
                 states, losses = adapt_samples(p, sup, k, mcfg, n)
                 traj = predict_many(p, states, self.goal_alpha, mcfg)
+                policies, best = traj, traj[int(np.argmin(np.asarray(losses)))][None]
+                if REGISTRY[mcfg.method].point:  # one policy (blr: the posterior mean); the draws give its region
+                    states = REGISTRY[mcfg.method].adapt(p, sup, k, mcfg)[0][None]
+                    policies = best = predict_many(p, states, self.goal_alpha, mcfg)
                 result["per_robot"][self.labels[r]] = {
-                    "per_policy_cm": self._errors_cm(r, traj),
-                    "best_support_cm": self._errors_cm(r, traj[int(np.argmin(np.asarray(losses)))][None])[0],
+                    "per_policy_cm": self._errors_cm(r, policies),
+                    "best_support_cm": self._errors_cm(r, best)[0],
                     "coverage90": coverage90(executed_ends(self.ds.robots[r], traj), self.goals),
                     "demo_cm": self._demo_cm(r, p, states, sup, mcfg, seed),
                     "joint_rms_deg": self._joint_rms_deg(r, p, states, mcfg, seed, labels),

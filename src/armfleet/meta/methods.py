@@ -11,10 +11,15 @@ log-likelihood of the 938-parameter decoder, up to a constant).
 * versa: z ~ q_psi(z | tau_s); one platform-independent decoder of [alpha, z] (8 -> 8 -> 98); loss =
   L(query) + beta KL.
 * avi:   ours without the gradient step: theta = phi = p_varphi(z).
-* blr:   beyond the paper: ours with the gradient step replaced by the exact Bayesian posterior of the
-  decoder's last layer given the support set (:func:`blr_posterior`); loss = L(posterior mean, query) + beta KL
-  + the predictive negative log-likelihood of the query (:func:`blr_predictive_nll`, which trains only the
-  noise scales, so that the sampled policies' spread is calibrated); its 20 policies are posterior samples.
+* blr:   beyond the paper: ours followed by the exact Bayesian posterior of the decoder's last layer given the
+  support set, under a prior centred at ours' gradient-stepped weights (:func:`blr_posterior`). Meta-trained as
+  ours (the same loss, keys and bits: ``train_adapt`` is ours' adapt); then, everything else fixed, its
+  prior-to-noise ratio and noise scales are fitted on the training robots (``Method.calibrated``): the ratio by
+  L(posterior mean, query) (+ the task-space term), the noise scales by the predictive negative log-likelihood
+  of the query (:func:`blr_predictive_nll`). Its policy is the posterior mean (``Method.point``); its 20 draws
+  from the posterior give the predictive region. Measured (scenario b, 3 training seeds; the README's
+  reaching section): meta-training through the posterior instead, the prior at the generated weights (this method's
+  first form) or at the stepped ones, gave 3.8-4.3 cm where ours gave 1.2.
 
 Beyond the paper, for every method: the outer loss may add ``end_weight`` x :func:`end_loss`, the squared miss
 of the query trajectories' end positions through the training robot's forward kinematics (the quantity the
@@ -220,7 +225,8 @@ def _decoder_predict(params, state, alpha, cfg):
 
 
 def _blr_init(key, cfg):
-    return {**_avi_init(key, cfg), "log_ratio": jnp.asarray(0.0, jnp.float32),
+    """ours' parameters (the same bits for the same key) and the two calibrated ones."""
+    return {**_ours_init(key, cfg), "log_ratio": jnp.asarray(0.0, jnp.float32),
             "log_noise": jnp.full(OUT, -4.0, jnp.float32)}
 
 
@@ -243,9 +249,10 @@ def blr_posterior(phi, support: Support, log_ratio):
     """The exact Gaussian posterior of the decoder's last layer given the support set (method ``blr``).
 
     The decoder is tau = [h(alpha), 1] W, h(alpha) = relu(alpha W1 + b1) (8 features), W = [W2; b2] (9 x 98):
-    linear in W. Output column j has the prior W_j ~ N(W0_j, (sigma_j^2 / rho) I), W0 the generated
-    (p_varphi(z)) last layer, and the likelihood tau_kj ~ N(H_k W_j, sigma_j^2) of the K support trajectories
-    (H: K x 9). Conjugacy gives the posterior W_j ~ N(M_j, sigma_j^2 G^{-1}) with, for every column,
+    linear in W. Output column j has the prior W_j ~ N(W0_j, (sigma_j^2 / rho) I), W0 the last layer of phi
+    (for blr: ours' adapted decoder, p_varphi(z) after the gradient step), and the likelihood
+    tau_kj ~ N(H_k W_j, sigma_j^2) of the K support trajectories (H: K x 9). Conjugacy gives the posterior
+    W_j ~ N(M_j, sigma_j^2 G^{-1}) with, for every column,
 
         G = rho I + H^T H,      M = G^{-1} (rho W0 + H^T T)                         (ridge toward W0)
 
@@ -294,24 +301,25 @@ def blr_predictive_nll(theta, g, log_noise, support: Support, query: Support, qu
 
 
 def _blr_adapt(params, support, key, cfg):
-    """The posterior mean given z ~ q(z | support) (the key's first half, as in :func:`_blr_sample`)."""
+    """The posterior mean given z ~ q(z | support) (the key's first half, as in :func:`_blr_sample`), the prior
+    centred at ours' adapted decoder."""
     k_z, _ = jax.random.split(key)
-    phi, kl = _generated(params, support, k_z)
+    phi, kl = _ours_adapt(params, support, k_z, cfg)
     theta, _ = blr_posterior(phi, support, params["log_ratio"])
     return theta, kl
 
 
 def _blr_sample(params, support, key, cfg):
-    """A sampled policy: z ~ q(z | support), then the decoder ~ the exact posterior given z."""
+    """A sampled policy: z ~ q(z | support) and ours' step, then the decoder ~ the exact posterior given both."""
     k_z, k_w = jax.random.split(key)
-    phi, kl = _generated(params, support, k_z)
+    phi, kl = _ours_adapt(params, support, k_z, cfg)
     theta, g = blr_posterior(phi, support, params["log_ratio"])
     return blr_sample(theta, g, params["log_noise"], k_w), kl
 
 
 def _blr_aux(params, state, support, query, query_weight, cfg):
     """The predictive NLL of the adapted posterior mean ``state``; its Gram matrix is rebuilt from the state's own
-    first layer (the generated one) and the support set: no second pass through the encoder and hypernetwork."""
+    first layer (ours' stepped one) and the support set: no second pass through the encoder and hypernetwork."""
     from armfleet.models.decoder import unflatten
 
     w1, b1, _, _ = unflatten(state)
@@ -325,7 +333,12 @@ class Method(NamedTuple):
     ``task_latent``: it encodes the support set into z (Fig. 7, out-of-distribution warnings);
     ``single_solution``: adapting gives one state whatever the key (MAML), so one sample is enough;
     ``sample``: draws one of the sampled policies (default: ``adapt``); ``aux_loss(params, state, support,
-    query, query_weight, cfg)``: a term added to the outer loss, of the adapted state (default: none)."""
+    query, query_weight, cfg)``: a term added to the outer loss, of the adapted state (default: none);
+    ``train_adapt``: the adaptation meta-training differentiates through where it is not ``adapt``;
+    ``calibrated``: parameters fitted after meta-training with every other one fixed, by the outer loss of
+    ``adapt`` plus ``aux_loss`` (:func:`armfleet.meta.train.calibrate_runs`); during meta-training they are
+    constant and ``aux_loss`` is not added; ``point``: its policy is ``adapt``'s one state (blr: the posterior
+    mean), and the ``sample`` draws only give its predictive region (their end positions' spread)."""
 
     init: object
     adapt: object
@@ -334,17 +347,21 @@ class Method(NamedTuple):
     single_solution: bool
     sample: object = None
     aux_loss: object = None
+    train_adapt: object = None
+    calibrated: tuple[str, ...] = ()
+    point: bool = False
 
 
-#: the registry of meta-learners: the paper's four, and ``blr`` (beyond the paper: a closed-form Bayesian
-#: last-layer step in place of ours' gradient step, :func:`blr_posterior`)
+#: the registry of meta-learners: the paper's four, and ``blr`` (beyond the paper: ours, then a closed-form
+#: Bayesian last-layer step, :func:`blr_posterior`)
 REGISTRY: dict[str, Method] = {
     "ours": Method(_ours_init, _ours_adapt, _decoder_predict, task_latent=True, single_solution=False),
     "maml": Method(_maml_init, _maml_adapt, _decoder_predict, task_latent=False, single_solution=True),
     "versa": Method(_versa_init, _versa_adapt, _versa_predict, task_latent=True, single_solution=False),
     "avi": Method(_avi_init, _generated, _decoder_predict, task_latent=True, single_solution=False),
     "blr": Method(_blr_init, _blr_adapt, _decoder_predict, task_latent=True, single_solution=False,
-                  sample=_blr_sample, aux_loss=_blr_aux),
+                  sample=_blr_sample, aux_loss=_blr_aux, train_adapt=_ours_adapt,
+                  calibrated=("log_ratio", "log_noise"), point=True),
 }
 
 
@@ -364,18 +381,20 @@ def predict(params: dict, state: jax.Array, alpha: jax.Array, cfg: MethodConfig)
 
 
 def task_loss(params, support: Support, query: Support, query_weight, key, cfg: MethodConfig, beta: float,
-              end: EndTarget | None = None, end_weight: float = 0.0):
+              end: EndTarget | None = None, end_weight: float = 0.0, calibrating: bool = False):
     """Outer loss of one task: L(adapted, query) + beta KL (Eq. 4; MAML's Eq. 3 has no KL), plus
-    ``end_weight`` x :func:`end_loss` where ``end`` is given (beyond the paper)."""
-    state, kl = adapt(params, support, key, cfg)
+    ``end_weight`` x :func:`end_loss` where ``end`` is given (beyond the paper). ``calibrating``: the loss that
+    fits a method's ``calibrated`` parameters after meta-training (its ``adapt`` and ``aux_loss``); otherwise
+    the meta-training loss (its ``train_adapt`` where it has one)."""
+    m = REGISTRY[cfg.method]
+    state, kl = (m.adapt if calibrating or m.train_adapt is None else m.train_adapt)(params, support, key, cfg)
     pred = predict(params, state, query.alpha, cfg)
     err = jnp.mean((pred - query.tau) ** 2, axis=-1)
     loss = jnp.sum(err * query_weight) / jnp.maximum(jnp.sum(query_weight), 1.0) + beta * kl
     if end is not None:
         loss = loss + end_weight * end_loss(pred, query_weight, end)
-    aux = REGISTRY[cfg.method].aux_loss
-    if aux is not None:
-        loss = loss + aux(params, state, support, query, query_weight, cfg)
+    if m.aux_loss is not None and (calibrating or not m.calibrated):
+        loss = loss + m.aux_loss(params, state, support, query, query_weight, cfg)
     return loss
 
 

@@ -21,7 +21,7 @@ import optax
 
 from armfleet.checkpoint import load_checkpoint, read_config, save_checkpoint
 from armfleet.errors import ConfigError
-from armfleet.meta.methods import SHOTS, EndTarget, MethodConfig, Support, init, task_loss
+from armfleet.meta.methods import REGISTRY, SHOTS, EndTarget, MethodConfig, Support, init, task_loss
 
 
 @dataclasses.dataclass(frozen=True)
@@ -134,7 +134,8 @@ def platform_weights(group: jax.Array) -> jax.Array:
     return p / jnp.sum(p)
 
 
-def _loss(params, key, data: TaskData, ids, method: MethodConfig, cfg: TrainConfig, n_query: int):
+def _loss(params, key, data: TaskData, ids, method: MethodConfig, cfg: TrainConfig, n_query: int,
+          calibrating: bool = False):
     k_ids, k_tasks, k_lat = jax.random.split(key, 3)
     if cfg.balance_platforms:
         if data.group is None:
@@ -149,11 +150,11 @@ def _loss(params, key, data: TaskData, ids, method: MethodConfig, cfg: TrainConf
         if ends is None:
             raise ConfigError("end_weight > 0 needs the robots' kinematics in the task data (task_data(..., "
                               "kinematics=True))")
-        losses = jax.vmap(task_loss, in_axes=(None, 0, 0, 0, 0, None, None, 0, None))(
-            params, support, query, weight, keys, method, cfg.beta, ends, cfg.end_weight)
+        losses = jax.vmap(task_loss, in_axes=(None, 0, 0, 0, 0, None, None, 0, None, None))(
+            params, support, query, weight, keys, method, cfg.beta, ends, cfg.end_weight, calibrating)
     else:
-        losses = jax.vmap(task_loss, in_axes=(None, 0, 0, 0, 0, None, None))(
-            params, support, query, weight, keys, method, cfg.beta)
+        losses = jax.vmap(task_loss, in_axes=(None, 0, 0, 0, 0, None, None, None, None, None))(
+            params, support, query, weight, keys, method, cfg.beta, None, 0.0, calibrating)
     return jnp.mean(losses)
 
 
@@ -195,6 +196,48 @@ def make_step(method: MethodConfig, cfg: TrainConfig, data: TaskData, train_ids,
         return (params, opt_state), loss
 
     return (params, opt_state), step
+
+
+#: named stream of the calibration's keys: calibration step i uses fold_in(run key, CALIBRATION_STREAM + i)
+#: (meta-training step i uses fold_in(run key, i); a training stays far below 2^30 steps)
+CALIBRATION_STREAM = 1 << 30
+
+
+@dataclasses.dataclass(frozen=True)
+class CalibrationConfig:
+    """The fit of a method's ``calibrated`` parameters after meta-training (blr's prior-to-noise ratio and noise
+    scales): Adam at ``learning_rate`` for ``steps`` meta-batches of the training robots, the rest fixed."""
+
+    steps: int = 500
+    learning_rate: float = 0.02
+
+
+@partial(jax.jit, static_argnames=("method", "cfg", "n_query", "cal"))
+def calibrate_runs(params, keys, data: TaskData, ids, *, method: MethodConfig, cfg: TrainConfig, n_query: int,
+                   cal: CalibrationConfig = CalibrationConfig()):
+    """Fit ``REGISTRY[method.method].calibrated`` of S trained runs (params with a leading axis S, keys (S,),
+    ids (S, n_train)) on their training robots, every other parameter fixed: the loss of
+    :func:`armfleet.meta.methods.task_loss` with ``calibrating=True``. Returns the params."""
+    names = REGISTRY[method.method].calibrated
+    opt = optax.adam(cal.learning_rate)
+
+    def one(p, k, i):
+        fixed = {n: jax.lax.stop_gradient(v) for n, v in p.items() if n not in names}
+
+        def loss(c, kk):
+            return _loss({**fixed, **c}, kk, data, i, method, cfg, n_query, calibrating=True)
+
+        def body(carry, j):
+            c, s = carry
+            g = jax.grad(loss)(c, jax.random.fold_in(k, CALIBRATION_STREAM + j))
+            u, s = opt.update(g, s, c)
+            return (optax.apply_updates(c, u), s), None
+
+        c0 = {n: p[n] for n in names}
+        c, _ = jax.lax.scan(body, (c0, opt.init(c0)), jnp.arange(cal.steps, dtype=jnp.uint32))[0]
+        return {**p, **c}
+
+    return jax.vmap(one)(params, keys, ids)
 
 
 class Resume:
@@ -260,7 +303,12 @@ def meta_train_runs(method: MethodConfig, cfg: TrainConfig, data: TaskData, trai
             log(metrics[-1])
         if resume is not None and (epoch + 1) % resume.every == 0 and epoch + 1 < epochs:
             resume.save(state, epoch + 1, metrics)
-    return state[0]
+    if not REGISTRY[method.method].calibrated:
+        return state[0]
+    fdata = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), data)
+    k_run = jax.vmap(lambda k: jax.random.split(k)[1])(keys)
+    return calibrate_runs(state[0], k_run, fdata, jnp.asarray(train_ids), method=method, cfg=cfg,
+                          n_query=query_size(cfg, fdata))
 
 
 def meta_train(method: MethodConfig, cfg: TrainConfig, data: TaskData, train_ids, *, key: jax.Array,
