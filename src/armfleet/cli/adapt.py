@@ -71,7 +71,7 @@ class Adapt:
     armfleet.data.demos)."""
 
     model: Path
-    """a shipped model's name (`armfleet models`, e.g. paper-b-ours), an `armfleet meta-train` output, or an
+    """a shipped model's name (`armfleet models`, e.g. paper-b-blr), an `armfleet meta-train` output, or an
     `armfleet reproduce` run directory (its scenario (b) model of ours)"""
     robot: Path
     """the robot description (`armfleet robots import`)"""

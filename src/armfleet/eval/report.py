@@ -154,6 +154,9 @@ def _protocol(cfg: dict) -> str:
         parts.append(f"Adam at {train['learning_rate']:g} instead of 1e-4 (chosen on the training loss of (b))")
     if train.get("max_steps"):
         parts.append(f"at most {train['max_steps']} steps per training")
+    if cfg.get("balance_d"):
+        parts.append("in (d) the meta-batches draw every platform equally often (the paper draws robots "
+                     "uniformly, so that the held-out platform's few robots are 6% of the draws in d20)")
     if cfg.get("transfer_max_steps"):
         parts.append(f"scenarios c and d train {cfg['transfer_max_steps']} steps instead of "
                      f"{train['epochs']} epochs (time on 2 cores), the same for every method")

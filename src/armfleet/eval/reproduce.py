@@ -125,6 +125,10 @@ class ReproduceConfig:
     #: at most this many meta-training steps in the scenarios that leave a platform out (c, d10, d20; None: the
     #: train config's budget), where 4 splits x 3 scenarios make most of the compute
     transfer_max_steps: int | None = None
+    #: in the scenarios that add a few robots of the held-out platform (d10, d20), draw the meta-batches so that
+    #: every platform is drawn equally often (TrainConfig.balance_platforms): 20 of 311 training robots are
+    #: otherwise 6% of the draws
+    balance_d: bool = False
 
     def __post_init__(self):
         for m in self.methods:
@@ -163,13 +167,15 @@ PRESETS = {
     # Beyond the paper, measured in scenario (b) over 3 training seeds (the ablation section of the report): the
     # task-space term of the outer loss (end_weight 1, TrainConfig's default), and the meta-learners' latent labels
     # alpha' = pi(end position) (labels "policy"; over 3 seeds ours 1.39/1.08/1.21 -> 1.13/0.95/1.14 cm in (b),
-    # 1.51/1.56/1.48 -> 1.16/1.19/1.35 in (a), on the data of this preset). 3 training seeds. For time on 2
+    # 1.51/1.56/1.48 -> 1.16/1.19/1.35 in (a), on the data of this preset); in (d), meta-batches that draw every
+    # platform equally often (balance_d; over 3 seeds in d20, ours 5.63/4.09/5.10 -> 3.35/2.94/3.80 cm, blr
+    # 2.55/2.31/2.29 -> 1.82/2.27/2.23). 3 training seeds. For time on 2
     # cores (about an hour as it is), c and d train 1,000 steps (111 epochs) instead of 1000 epochs, the same for
     # every method (they are 12 trainings per method and seed), and (d) is run with 20 robots of the held-out
     # platform (d20); --scenarios a,b,c,d10,d20 adds d10.
     "paper": ReproduceConfig(train=TrainConfig(learning_rate=1e-3), methods=(*PAPER_METHODS, "blr"),
                              scenarios=("a", "b", "c", "d20"), transfer_max_steps=1000, ablation=PAPER_ABLATION,
-                             seeds=3, labels="policy"),
+                             seeds=3, labels="policy", balance_d=True),
     # a few minutes on 2 cores: 4 x 24 robots (d20 needs 20 besides the novel ones), 60 targets, 500 extra
     # reference targets, 150 epochs at meta-batch 8 and learning rate 1e-3, 2 novel robots per platform: a
     # smoke run of the whole protocol, far too short a training for the paper's numbers
@@ -335,6 +341,8 @@ class Run:
         split_list = splits(self.ds.robots, scenario, self.cfg.n_test)
         ids = stack_train_ids(split_list)
         mcfg, tcfg, labels = self.protocol(method)
+        if scenario[0] == "d" and self.cfg.balance_d:
+            tcfg = dataclasses.replace(tcfg, balance_platforms=True)
         if scenario[0] in "cd" and self.cfg.transfer_max_steps is not None:
             tcfg = dataclasses.replace(tcfg, max_steps=min(tcfg.max_steps or self.cfg.transfer_max_steps,
                                                            self.cfg.transfer_max_steps))
