@@ -8,7 +8,7 @@ held-out goals, and the reach of the written commands by pinocchio's FK: the ada
 (``refine=False``) and act's default, whose end refinement uses the robot description. Repeated over ``--draws``
 draws of the demonstrations (the model is fixed: the spread is over demonstration sets, not trainings).
 
-Usage: python benchmarks/own_robots.py [--model paper-b-ours] [--draws 3]
+Usage: python benchmarks/own_robots.py [--model paper-b-blr] [--draws 3]
 """
 
 import argparse
@@ -85,7 +85,7 @@ def arms(tmp: Path):
 
 def main():
     parser = argparse.ArgumentParser()
-    parser.add_argument("--model", default="paper-b-ours")
+    parser.add_argument("--model", default="paper-b-blr")
     parser.add_argument("--draws", type=int, default=3)
     args = parser.parse_args()
     model = load_model(args.model)

@@ -4,7 +4,7 @@ the adapted policy's true reach over 40 held-out goals, against IK on the (wrong
 the real robot. Repeated over several draws of the demonstrations (the model is fixed: the spread is over
 demonstration sets, not trainings).
 
-Usage: python benchmarks/wrong_description.py [--model paper-b-ours] [--draws 5]
+Usage: python benchmarks/wrong_description.py [--model paper-b-blr] [--draws 5]
 """
 
 import argparse
@@ -19,7 +19,7 @@ from armfleet.robots import load, solve_ik
 
 def main():
     parser = argparse.ArgumentParser()
-    parser.add_argument("--model", default="paper-b-ours")
+    parser.add_argument("--model", default="paper-b-blr")
     parser.add_argument("--draws", type=int, default=5)
     args = parser.parse_args()
     nominal = load("panda")

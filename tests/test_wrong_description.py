@@ -55,7 +55,7 @@ def test_adapt_follows_the_demonstrations_not_the_description(tmp_path):
     demos = np.stack([min_jerk_demo(real.home, q) for q in q_real[0]])
     measured = np.stack([arm.fk(d[-1]) for d in demos])  # what a tracker on the real robot records
     np.savez(tmp_path / "demos.npz", joints=demos, end_positions=measured)
-    adapt = run_cli("adapt", "--model", "paper-b-ours", "--robot", tmp_path / "robot.json", "--demos",
+    adapt = run_cli("adapt", "--model", "paper-b-blr", "--robot", tmp_path / "robot.json", "--demos",
                     tmp_path / "demos.npz", "--out", tmp_path / "adapted")
     assert "differ from the robot description's FK" in adapt.stderr
     summary = json.loads((tmp_path / "adapted" / "summary.json").read_text())

@@ -1,4 +1,4 @@
-"""Meta-learning: consistent action latents, the four meta-learners, and meta-training."""
+"""Meta-learning: consistent action latents, the meta-learners (the paper's four and blr), and meta-training."""
 
 from armfleet.meta.baselines import OracleConfig, best_sample, train_oracle
 from armfleet.meta.latents import consistent_latents, task_data
@@ -6,10 +6,11 @@ from armfleet.meta.methods import (METHODS, PAPER_METHODS, REGISTRY, Method, Met
                                    blr_predictive_nll, blr_sample, EndTarget, end_loss,
                                    decode_many, adapt, adapt_samples, encode_task, init,
                                    inner_step, predict, predict_many, support_loss, task_loss)
-from armfleet.meta.train import (Resume, TaskData, TrainConfig, make_step, meta_train, meta_train_runs, query_size,
-                                 sample_tasks, train_step_runs)
+from armfleet.meta.train import (CalibrationConfig, Resume, TaskData, TrainConfig, calibrate_runs, make_step,
+                                 meta_train, meta_train_runs, query_size, sample_tasks, train_step_runs)
 
-__all__ = ["EndTarget", "end_loss", "OracleConfig", "blr_predictive_nll", "blr_sample",
+__all__ = ["CalibrationConfig", "calibrate_runs", "EndTarget", "end_loss", "OracleConfig", "blr_predictive_nll",
+           "blr_sample",
            "METHODS", "PAPER_METHODS", "REGISTRY", "adapt", "adapt_samples", "best_sample", "blr_posterior",
            "consistent_latents", "decode_many", "encode_task", "init", "inner_step", "make_step", "meta_train",
            "meta_train_runs", "Method", "MethodConfig", "predict", "predict_many", "query_size", "Resume",

@@ -17,7 +17,7 @@ log-likelihood of the 938-parameter decoder, up to a constant).
   prior-to-noise ratio and noise scales are fitted on the training robots (``Method.calibrated``): the ratio by
   L(posterior mean, query) (+ the task-space term), the noise scales by the predictive negative log-likelihood
   of the query (:func:`blr_predictive_nll`). Its policy is the posterior mean (``Method.point``); its 20 draws
-  from the posterior give the predictive region. Measured (scenario b, 3 training seeds; the README's
+  from the posterior give the predictive region. Measured (scenario b, 2-3 training seeds; the README's
   reaching section): meta-training through the posterior instead, the prior at the generated weights (this method's
   first form) or at the stepped ones, gave 3.8-4.3 cm where ours gave 1.2.
 

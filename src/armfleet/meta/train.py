@@ -211,6 +211,12 @@ class CalibrationConfig:
     steps: int = 500
     learning_rate: float = 0.02
 
+    def __post_init__(self):
+        if isinstance(self.steps, bool) or not isinstance(self.steps, int) or self.steps < 1:
+            raise ConfigError(f"calibration steps must be a whole number >= 1, got {self.steps}")
+        if not 0 < self.learning_rate < 1:
+            raise ConfigError(f"calibration learning_rate {self.learning_rate} must be a number in (0, 1)")
+
 
 @partial(jax.jit, static_argnames=("method", "cfg", "n_query", "cal"))
 def calibrate_runs(params, keys, data: TaskData, ids, *, method: MethodConfig, cfg: TrainConfig, n_query: int,
