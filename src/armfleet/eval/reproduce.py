@@ -42,7 +42,7 @@ from armfleet.eval.scenarios import SCENARIOS, labels, splits, stack_train_ids
 from armfleet.provenance import code_commit
 from armfleet.io import atomic_write_text, is_resumable, output_lock, read_json, start_resumable
 from armfleet.meta import (METHODS, PAPER_METHODS, REGISTRY, EndTarget, MethodConfig, OracleConfig, Resume, Support,
-                           TrainConfig, adapt_samples, decode_many, encode_task, init, meta_train_runs, predict_many,
+                           TrainConfig, adapt_policies, decode_many, encode_task, init, meta_train_runs, predict_many,
                            task_data, train_oracle)
 from armfleet.models import VAEConfig, train_vae
 from armfleet.policy import PolicyConfig
@@ -373,12 +373,10 @@ class Run:
                 sup = self.support(r, seed, labels)
                 k = jax.random.fold_in(jax.random.fold_in(key, 30), robot_id(self.ds.robots[r]))
                 n = 1 if REGISTRY[mcfg.method].single_solution else self.cfg.samples
-                states, losses = adapt_samples(p, sup, k, mcfg, n)
-                traj = predict_many(p, states, self.goal_alpha, mcfg)
-                policies, best = traj, traj[int(np.argmin(np.asarray(losses)))][None]
-                if REGISTRY[mcfg.method].point:  # one policy (blr: the posterior mean); the draws give its region
-                    states = REGISTRY[mcfg.method].adapt(p, sup, k, mcfg)[0][None]
-                    policies = best = predict_many(p, states, self.goal_alpha, mcfg)
+                states, losses, draws = adapt_policies(p, sup, k, mcfg, n)
+                traj = predict_many(p, draws, self.goal_alpha, mcfg)  # the draws give the predictive region
+                policies = traj if states is draws else predict_many(p, states, self.goal_alpha, mcfg)
+                best = policies[int(np.argmin(np.asarray(losses)))][None]
                 result["per_robot"][self.labels[r]] = {
                     "per_policy_cm": self._errors_cm(r, policies),
                     "best_support_cm": self._errors_cm(r, best)[0],

@@ -423,7 +423,19 @@ def adapt_samples(params: dict, support: Support, key: jax.Array, cfg: MethodCon
     return states, losses
 
 
+def adapt_policies(params: dict, support: Support, key: jax.Array, cfg: MethodConfig, n: int = 20):
+    """The adapted policies (P, ...) with their support losses (P,), and the draws (n, ...) whose spread is the
+    model's own uncertainty: for most methods both are the n sampled states of :func:`adapt_samples`; for a
+    ``point`` method (blr) the policy is ``adapt``'s one state (the posterior mean) and the draws its n samples."""
+    draws, losses = adapt_samples(params, support, key, cfg, n)
+    if not REGISTRY[cfg.method].point:
+        return draws, losses, draws
+    state = jax.tree_util.tree_map(lambda a: a[None], adapt(params, support, key, cfg)[0])
+    return state, jax.vmap(lambda s: support_loss(params, s, support, cfg))(state), draws
+
+
 __all__ = ["EndTarget", "END_SCALE", "end_loss",
-           "METHODS", "MethodConfig", "Support", "adapt", "adapt_samples", "encode_task", "init", "inner_step",
+           "METHODS", "MethodConfig", "Support", "adapt", "adapt_policies", "adapt_samples", "encode_task", "init",
+           "inner_step",
            "predict", "predict_many", "support_loss", "task_loss", "trajectory_loss", "REGISTRY", "Method",
            "blr_posterior", "blr_predictive_nll", "blr_sample", "decode_many"]

@@ -22,8 +22,8 @@ from armfleet.checkpoint import load_checkpoint, output_kind, read_config, save_
 from armfleet.data.targets import TargetConfig, sample_targets
 from armfleet.errors import FileFormatError
 from armfleet.meta.latents import consistent_latents
-from armfleet.meta.methods import (REGISTRY, MethodConfig, Support, adapt, adapt_samples, encode_task, init,
-                                   predict_many, support_loss)
+from armfleet.meta.methods import (REGISTRY, MethodConfig, Support, adapt_policies, adapt_samples, encode_task,
+                                   init, predict_many)
 from armfleet.models.normalize import denormalize, normalize
 from armfleet.policy.reference import Reference, load_policy, load_vae
 from armfleet.policy.subpolicy import goal_latents, init_policy
@@ -161,11 +161,7 @@ def adapt_robot(model: MetaModel, robot: Robot, joints, ends, *, key: jax.Array,
     support = _five(alpha, tau)
     robot, description = _calibrated(robot, joints[:, -1], ends)
     n = 1 if REGISTRY[model.method.method].single_solution else SAMPLES
-    states, losses = adapt_samples(model.params, support, key, model.method, n)
-    draws = states  # the model's own uncertainty: the spread of its samples
-    if REGISTRY[model.method.method].point:  # one policy (blr: the posterior mean); the draws give its region
-        states = jax.tree_util.tree_map(lambda a: a[None], adapt(model.params, support, key, model.method)[0])
-        losses = jax.vmap(lambda st: support_loss(model.params, st, support, model.method))(states)
+    states, losses, draws = adapt_policies(model.params, support, key, model.method, n)
     losses = np.asarray(losses)
     best = int(np.argmin(losses))
     # per-demonstration fit of the kept solution
