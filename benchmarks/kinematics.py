@@ -1,6 +1,6 @@
 """FK poses/s (batch 100k, jitted JAX, float32) and IK solves/s (400 robots x 200 targets style batch).
 
-Baseline in the same run: the float64 NumPy FK of ``Robot.fk`` on the same batch.
+Baselines in the same run: the float64 NumPy FK of ``Robot.fk`` on the same batch; the IK on one thread.
 Usage: python benchmarks/kinematics.py
 """
 
@@ -12,6 +12,7 @@ import numpy as np
 
 from armfleet.robots import PLATFORMS, fk_jit, load, make_fleet, solve_ik
 from armfleet.data import TargetConfig, sample_targets
+from armfleet.executors.threads import cpu_threads
 
 
 def best_of(fn, repeats=5):
@@ -38,11 +39,13 @@ def main():
     robots = make_fleet(PLATFORMS, 25, seed=0)
     targets = sample_targets(TargetConfig(count=200), key=jax.random.PRNGKey(1))
     solve_ik(robots[:4], targets[:10], key=jax.random.PRNGKey(0))  # compile the common shapes
-    t = time.perf_counter()
-    _, err = solve_ik(robots, targets, key=jax.random.PRNGKey(0))
-    dt = time.perf_counter() - t
-    print(f"ik_solves_per_s={err.size / dt:.3e}  ({err.size} solves, success {(err <= 1e-3).mean():.4f})")
-
+    times = {}
+    for threads in (1, None):  # baseline in the same run: one thread (the chunks in sequence, as before)
+        t = time.perf_counter()
+        _, err = solve_ik(robots, targets, key=jax.random.PRNGKey(0), threads=threads)
+        times[threads] = time.perf_counter() - t
+    print(f"ik_solves_per_s={err.size / times[None]:.3e}  ({err.size} solves on {cpu_threads()} threads, success "
+          f"{(err <= 1e-3).mean():.4f}; one thread {err.size / times[1]:.3e}, ratio {times[1] / times[None]:.2f}x)")
 
 if __name__ == "__main__":
     main()

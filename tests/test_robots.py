@@ -98,3 +98,22 @@ def test_link_scale_calibration_recovers_a_variants_kinematics(platform):
     assert cal.before.mean() > 0.01 and cal.after.max() < 2e-4
     held_out = rng.uniform(0.3 * nominal.lower, 0.3 * nominal.upper, (200, 7))
     assert np.abs(cal.robot.fk(held_out) - true.fk(held_out)).max() < 1e-3
+
+
+def test_ik_and_straight_check_do_not_depend_on_the_thread_count():
+    """The jitted chunks run on several threads (armfleet.executors.threads): the same bits as one thread, for
+    IK over 3 chunks and for the planner's straight-motion check over 2 chunks."""
+    from armfleet.data import TargetConfig, sample_targets
+    from armfleet.planning import plan_fleet
+    from armfleet.robots import solve_ik
+
+    robots = make_fleet(PLATFORMS, 5, seed=1)  # 20 robots: 2 chunks of the straight check
+    targets = sample_targets(TargetConfig(count=110), key=jax.random.PRNGKey(4))  # 2,200 pairs: 3 IK chunks
+    one = solve_ik(robots, targets, key=jax.random.PRNGKey(0), threads=1)
+    two = solve_ik(robots, targets, key=jax.random.PRNGKey(0), threads=2)
+    for a, b in zip(one, two):
+        np.testing.assert_array_equal(a, b)
+    ok = one[1] <= 1e-3
+    planned = [plan_fleet(robots, one[0][:, :20], ok[:, :20], threads=t) for t in (1, 2)]
+    for a, b in zip(*planned):
+        np.testing.assert_array_equal(a, b)

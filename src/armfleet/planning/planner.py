@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from armfleet.errors import ConfigError, PlanningError
+from armfleet.executors.threads import thread_map
 from armfleet.planning.collision import IK_FAILED, OBSTACLE, OK, PLANNING_FAILED, SELF, TABLE, collision_model
 from armfleet.planning.collision import posture_reasons, stack_models
 from armfleet.planning.rrt import RRTConfig, plan_rrt
@@ -37,12 +38,13 @@ def _straight_chunk(params, model, lower, upper, velocity, home, goals, cfg, box
 
 
 def plan_fleet(robots, goals, ik_ok, *, planner: str = "auto", traj: TrajectoryConfig = TrajectoryConfig(),
-               rrt: RRTConfig = RRTConfig(), boxes=(), progress=None):
+               rrt: RRTConfig = RRTConfig(), boxes=(), progress=None, threads: int | None = None):
     """Trajectories from each robot's home to its IK goals.
 
     goals (R, N, 7) goal postures; ik_ok (R, N) whether IK reached the target. Returns trajectories
     (R, N, steps, 7) float64, reason codes (R, N) int8 (see ``collision.REASONS``) and the planner used
-    (R, N) int8 (0 straight, 1 RRT, -1 none). ``progress(n_robots_done)`` is called as chunks finish.
+    (R, N) int8 (0 straight, 1 RRT, -1 none). ``progress(n_robots_done)`` is called as chunks finish; the
+    jitted checks run on ``threads`` threads (None: every core), which does not change the result.
     """
     if planner not in PLANNERS:
         raise ConfigError(f"unknown planner {planner!r}: choose one of {', '.join(PLANNERS)}")
@@ -54,7 +56,8 @@ def plan_fleet(robots, goals, ik_ok, *, planner: str = "auto", traj: TrajectoryC
     params = stack_params(robots)
     models = stack_models([collision_model(r) for r in robots])
     limits = [np.stack([getattr(r, f) for r in robots]) for f in ("lower", "upper", "velocity", "home")]
-    for start in range(0, n_r, CHUNK):
+
+    def chunk(start):
         idx = np.arange(start, start + CHUNK) % n_r  # fixed chunk shape: wrap around instead of padding
         take = lambda a: jnp.asarray(a[idx], jnp.float32)  # noqa: E731
         code, goal_code = _straight_chunk(
@@ -62,8 +65,12 @@ def plan_fleet(robots, goals, ik_ok, *, planner: str = "auto", traj: TrajectoryC
             *(take(a) for a in limits), take(goals), traj, boxes,
         )
         keep = slice(0, min(CHUNK, n_r - start))
-        reason[start:start + CHUNK] = np.asarray(code)[keep]
-        goal_ok[start:start + CHUNK] = np.asarray(goal_code)[keep] == OK
+        return np.asarray(code)[keep], np.asarray(goal_code)[keep]
+
+    starts = range(0, n_r, CHUNK)
+    for start, (code, goal_code) in zip(starts, thread_map(chunk, starts, threads=threads)):
+        reason[start:start + CHUNK] = code
+        goal_ok[start:start + CHUNK] = goal_code == OK
         used[start:start + CHUNK] = STRAIGHT
         if progress is not None:
             progress(min(start + CHUNK, n_r))

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from armfleet.errors import ConfigError, UnreachableError
+from armfleet.executors.threads import thread_map
 from armfleet.robots.kinematics import KinParams, chain_frames, jacobian_from_frames
 
 
@@ -99,12 +100,13 @@ def stack_params(robots) -> KinParams:
 IK_CHUNK = 1024
 
 
-def _solve_pairs(robots, params, limits, robot_idx, targets, q0, cfg):
+def _solve_pairs(robots, params, limits, robot_idx, targets, q0, cfg, threads=None):
     """IK for the pairs (robot_idx[b], targets[b]) from q0[b]; float64 error from ``Robot.fk``.
-    limits: (home, lower, upper), each (R, 7)."""
+    limits: (home, lower, upper), each (R, 7). The chunks run on ``threads`` threads (None: every core); the
+    result does not depend on it."""
     n = len(robot_idx)
-    q = np.empty((n, 7))
-    for start in range(0, n, IK_CHUNK):
+
+    def chunk(start):
         take = np.arange(start, start + IK_CHUNK)
         take[take >= n] = start  # pad the last chunk with its first pair
         ri = robot_idx[take]
@@ -112,8 +114,10 @@ def _solve_pairs(robots, params, limits, robot_idx, targets, q0, cfg):
         gathered = KinParams(*(jnp.asarray(f[ri]) for f in params))
         out, _ = _ik_batch(gathered, jnp.asarray(targets[take], jnp.float32), jnp.asarray(q0[take], jnp.float32),
                            home, lower, upper, cfg)
-        keep = min(IK_CHUNK, n - start)
-        q[start:start + keep] = np.asarray(out, dtype=np.float64)[:keep]
+        return np.asarray(out, dtype=np.float64)[:min(IK_CHUNK, n - start)]
+
+    starts = range(0, n, IK_CHUNK)
+    q = np.concatenate(list(thread_map(chunk, starts, threads=threads))) if n else np.empty((0, 7))
     err = np.empty(n)
     for r in np.unique(robot_idx):
         sel = robot_idx == r
@@ -121,13 +125,14 @@ def _solve_pairs(robots, params, limits, robot_idx, targets, q0, cfg):
     return q, err
 
 
-def solve_ik(robots, targets, *, key: jax.Array, cfg: IKConfig = IKConfig()):
+def solve_ik(robots, targets, *, key: jax.Array, cfg: IKConfig = IKConfig(), threads: int | None = None):
     """Joint solutions for every (robot, target) pair.
 
     robots: a list of R :class:`Robot`; targets (N, 3) world-frame positions in metres.
     Returns q (R, N, 7) float64 and the position error (R, N) in metres, measured in float64 by ``Robot.fk``.
     The first attempt starts at each robot's home; only the failures are retried, from random postures drawn
-    around home with ``key`` (a wider spread at each retry).
+    around home with ``key`` (a wider spread at each retry). ``threads``: how many cores run the jitted chunks
+    (None: all); the result does not depend on it.
     """
     targets = np.asarray(targets, dtype=np.float64)
     params = stack_params(robots)
@@ -137,7 +142,7 @@ def solve_ik(robots, targets, *, key: jax.Array, cfg: IKConfig = IKConfig()):
     limits = tuple(np.stack([getattr(r, f) for r in robots]) for f in ("home", "lower", "upper"))
     home, lower, upper = limits
     span = upper - lower
-    q, err = _solve_pairs(robots, params, limits, robot_idx, flat_targets, home[robot_idx], cfg)
+    q, err = _solve_pairs(robots, params, limits, robot_idx, flat_targets, home[robot_idx], cfg, threads)
     for attempt in range(cfg.restarts):
         fail = np.flatnonzero(err > cfg.tolerance)
         if fail.size == 0:
@@ -150,7 +155,7 @@ def solve_ik(robots, targets, *, key: jax.Array, cfg: IKConfig = IKConfig()):
         spread = 0.15 + 0.15 * attempt
         start = home[ri] + spread * (u - 0.5) * span[ri]
         start = np.clip(start, lower[ri], upper[ri])
-        q_new, err_new = _solve_pairs(robots, params, limits, ri, flat_targets[fail], start, cfg)
+        q_new, err_new = _solve_pairs(robots, params, limits, ri, flat_targets[fail], start, cfg, threads)
         better = err_new < err[fail]
         q[fail[better]], err[fail[better]] = q_new[better], err_new[better]
     return q.reshape(n_r, n_t, 7), err.reshape(n_r, n_t)
