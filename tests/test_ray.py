@@ -141,3 +141,32 @@ def test_tiny_reproduce_grid_through_ray_equals_local(cluster, tmp_path):
     blr = json.loads((tmp_path / "ray" / "units" / "b" / "blr" / "seed-0" / "eval.json").read_text())["per_robot"]
     assert all(len(r["per_policy_cm"]) == 1 and 0 <= r["coverage90"] <= 1 for r in blr.values())
     assert (tmp_path / "ray" / "models" / "b-ours" / "config.json").exists()
+
+
+_FLAG_PROBE = """
+import hashlib, jax, jax.numpy as jnp
+k1, k2, k3 = jax.random.split(jax.random.PRNGKey(0), 3)
+x = jax.random.normal(k1, (512, 64)); w = jax.random.normal(k2, (64, 98))
+img = jax.random.normal(k3, (8, 64, 64, 3)); f = jax.random.normal(k1, (5, 5, 3, 32))
+def loss(w, f):
+    y = jnp.tanh(x @ w) @ w.T
+    z = jax.lax.conv_general_dilated(img, f, (2, 2), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC"))
+    return jnp.sum(y ** 2) + jnp.sum(jnp.tanh(z))
+out = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))(w, f)
+print(hashlib.sha256(b"".join(bytes(jax.device_get(a).data) for a in jax.tree_util.tree_leaves(out))).hexdigest())
+"""
+
+
+def test_the_ray_workers_xla_flags_do_not_change_results():
+    """The workers' one-thread XLA flags (WORKER_ENV) against XLA's defaults, on the kinds of programs the
+    pipeline runs (dense layers, a strided convolution, their gradients): the same bits. The tests run every
+    process with the workers' flags (conftest), so this is where the two settings meet."""
+    from armfleet.executors.ray import WORKER_ENV
+
+    digests = []
+    for flags in (WORKER_ENV["XLA_FLAGS"], ""):
+        env = {**os.environ, "XLA_FLAGS": flags, "JAX_COMPILATION_CACHE_DIR": ""}
+        run = subprocess.run([sys.executable, "-c", _FLAG_PROBE], capture_output=True, text=True, env=env)
+        assert run.returncode == 0, run.stderr[-2000:]
+        digests.append(run.stdout.strip())
+    assert len(digests[0]) == 64 and digests[0] == digests[1]
