@@ -170,7 +170,7 @@ PRESETS = {
     # 1.51/1.56/1.48 -> 1.16/1.19/1.35 in (a), on the data of this preset); in (d), meta-batches that draw every
     # platform equally often (balance_d; over 3 seeds in d20, ours 5.63/4.09/5.10 -> 3.35/2.94/3.80 cm, blr
     # 2.55/2.31/2.29 -> 1.82/2.27/2.23). 3 training seeds. For time on 2
-    # cores (about an hour as it is), c and d train 1,000 steps (111 epochs) instead of 1000 epochs, the same for
+    # cores (39 min through Ray), c and d train 1,000 steps (111 epochs) instead of 1000 epochs, the same for
     # every method (they are 12 trainings per method and seed), and (d) is run with 20 robots of the held-out
     # platform (d20); --scenarios a,b,c,d10,d20 adds d10.
     "paper": ReproduceConfig(train=TrainConfig(learning_rate=1e-3), methods=(*PAPER_METHODS, "blr"),
