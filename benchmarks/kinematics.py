@@ -47,5 +47,6 @@ def main():
     print(f"ik_solves_per_s={err.size / times[None]:.3e}  ({err.size} solves on {cpu_threads()} threads, success "
           f"{(err <= 1e-3).mean():.4f}; one thread {err.size / times[1]:.3e}, ratio {times[1] / times[None]:.2f}x)")
 
+
 if __name__ == "__main__":
     main()

@@ -3,7 +3,7 @@
 XLA's CPU backend runs a small vmapped program (an IK chunk, a straight-motion check) on one core, and JAX
 releases the GIL while it runs, so chunks dispatched from a few threads use every core. A chunk's result is the
 same program on the same inputs whichever thread runs it, so the output does not depend on the thread count
-(bit for bit; tests/test_robots.py checks it for the IK).
+(bit for bit; tests/test_robots.py checks it for the IK and the straight-motion check).
 """
 
 from __future__ import annotations
