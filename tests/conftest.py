@@ -17,12 +17,12 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", _OWN_CACHE)
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(1 << 30))  # the mode the CLI uses (cli/main.py)
-# The Ray workers' XLA flags (one thread each, executors.ray.WORKER_ENV) in every process of the session. XLA's
+# The Ray workers' XLA flags (one thread each, executors.WORKER_ENV) in every process of the session. XLA's
 # flags are part of the cache key, so without this the Ray workers compiled every program of test_ray's grid
 # again, in both workers (measured: the Ray half of the grid test 222 s with the local half's cache warm, 2092
 # cache entries where 1072 would do). One thread per process also suits the two xdist workers on two cores. That
 # the flags do not change results is its own test (test_ray.py, the worker environment's bits).
-from armfleet.executors.ray import WORKER_ENV  # noqa: E402  (no JAX import)
+from armfleet.executors import WORKER_ENV  # noqa: E402  (no JAX import)
 
 os.environ.setdefault("XLA_FLAGS", WORKER_ENV["XLA_FLAGS"])
 

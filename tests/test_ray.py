@@ -48,9 +48,12 @@ def test_sharded_generate_through_ray_equals_local_bit_for_bit(cluster, tmp_path
     in_memory = generate(CFG)
     write_dataset(CFG, tmp_path / "local", shard_robots=8)
     counts = write_dataset(CFG, tmp_path / "ray", executor=cluster, shard_robots=5)  # other shards, 2 workers
+    write_dataset(CFG, tmp_path / "processes", executor=make_executor(ExecutorConfig(name="processes", workers=2)),
+                  shard_robots=7)
     local, through_ray = load_dataset(tmp_path / "local"), load_dataset(tmp_path / "ray")
     assert_same_dataset(local, in_memory)
     assert_same_dataset(through_ray, in_memory)
+    assert_same_dataset(load_dataset(tmp_path / "processes"), in_memory)
     assert sum(c["robots"] for c in counts.values()) == 24
     assert sum(c["valid"] for c in counts.values()) == int(in_memory.valid.sum())
     # a subset of robots, read from the shards that hold them only
@@ -115,8 +118,9 @@ def test_interrupted_generate_failed_shard_reported_then_rerun_resumes(cluster, 
     assert_same_dataset(load_dataset(out), generate(CFG))
 
 
-def test_tiny_reproduce_grid_through_ray_equals_local(cluster, tmp_path):
-    # the protocol at toy size, 2 training seeds: checks that the grid's units give the same results on Ray
+def test_tiny_reproduce_grid_through_ray_and_processes_equals_local(cluster, tmp_path):
+    # the protocol at toy size, 2 training seeds: checks that the grid's units give the same results on Ray and
+    # in worker processes
     quick = PRESETS["quick"]
     cfg = quick.__class__(
         data=GenerateConfig(per_platform=22, targets=TargetConfig(count=24)), vae=VAEConfig(steps=200),
@@ -131,11 +135,15 @@ def test_tiny_reproduce_grid_through_ray_equals_local(cluster, tmp_path):
         shutil.rmtree(target) if target.is_dir() else target.unlink()
     marker = tmp_path / "ray" / "armfleet-output.json"
     marker.write_text(json.dumps({**json.loads(marker.read_text()), "complete": False}))
+    shutil.copytree(tmp_path / "ray", tmp_path / "processes")
     through_ray = reproduce(tmp_path / "ray", cfg, preset="quick", executor=cluster)
+    # the CLI's default executor: worker processes of this machine (their programs are the Ray workers', cached)
+    in_processes = reproduce(tmp_path / "processes", cfg, preset="quick",
+                             executor=make_executor(ExecutorConfig(name="processes", workers=2)))
     for method in ("ours", "maml", "blr", "no_adapt", "oracle", "calibrated_ik"):
         a = local["scenarios"]["b"]["methods"][method]
-        b = through_ray["scenarios"]["b"]["methods"][method]
-        assert b == a, method
+        assert through_ray["scenarios"]["b"]["methods"][method] == a, method
+        assert in_processes["scenarios"]["b"]["methods"][method] == a, method
     assert len(local["scenarios"]["b"]["methods"]["ours"]["seeds"]["mean_cm"]) == 2
     # blr's policy is its posterior mean (one per robot and seed); its 20 posterior draws give its region
     blr = json.loads((tmp_path / "ray" / "units" / "b" / "blr" / "seed-0" / "eval.json").read_text())["per_robot"]
@@ -161,7 +169,7 @@ def test_the_ray_workers_xla_flags_do_not_change_results():
     """The workers' one-thread XLA flags (WORKER_ENV) against XLA's defaults, on the kinds of programs the
     pipeline runs (dense layers, a strided convolution, their gradients): the same bits. The tests run every
     process with the workers' flags (conftest), so this is where the two settings meet."""
-    from armfleet.executors.ray import WORKER_ENV
+    from armfleet.executors import WORKER_ENV
 
     digests = []
     for flags in (WORKER_ENV["XLA_FLAGS"], ""):

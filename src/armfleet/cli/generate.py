@@ -40,12 +40,15 @@ class Generate:
     """targets on a plane at fixed height (the paper's 2-D variant)"""
     overwrite: bool = False
     """replace an earlier dataset at --out"""
-    executor: Literal["local", "ray"] = "local"
-    """where the shards are computed: local (this process) or ray (one task per shard; pip install ray)"""
+    executor: Literal["local", "processes", "ray"] = "local"
+    """where the shards are computed: local (this process; its IK and collision checks already use every core),
+    processes (--workers worker processes of this machine) or ray (one task per shard; pip install ray); the data
+    are the same with each"""
     address: Annotated[str | None, tyro.conf.arg(metavar="ADDR")] = None
     """with --executor ray: an existing Ray cluster (auto or HOST:PORT); default a local cluster of --workers"""
     workers: Annotated[int | None, tyro.conf.arg(metavar="INT")] = None
-    """with --executor ray and no --address: CPUs of the local Ray cluster (default all)"""
+    """worker processes (--executor processes) or CPUs of the local Ray cluster (--executor ray, no --address);
+    default one per core"""
     shard_robots: int = SHARD_ROBOTS
     """robots per shard (one work unit each); the data do not depend on it"""
 

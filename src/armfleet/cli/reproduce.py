@@ -70,13 +70,16 @@ class Reproduce:
     and reported with its interval across seeds"""
     overwrite: bool = False
     """start afresh in a run directory that holds a run of another config"""
-    executor: Literal["local", "ray"] = "local"
-    """where the units run: local (this process) or ray (dataset shards and scenario x method x seed units as Ray
-    tasks; with --experiment picking, the evaluation's physics, 4 units per gripper; pip install ray)"""
+    executor: Literal["processes", "local", "ray"] = "processes"
+    """where the units run (the dataset's shards, then the scenario x method x seed grid; with --experiment picking,
+    the evaluation's physics, 4 units per gripper): processes (--workers worker processes of this machine, default
+    one per core), local (this process, one unit after another) or ray (Ray tasks; pip install ray); the results
+    are the same with each"""
     address: Annotated[str | None, tyro.conf.arg(metavar="ADDR")] = None
     """with --executor ray: an existing Ray cluster (auto or HOST:PORT); default a local cluster of --workers"""
     workers: Annotated[int | None, tyro.conf.arg(metavar="INT")] = None
-    """with --executor ray and no --address: CPUs of the local Ray cluster (default all)"""
+    """worker processes (--executor processes) or CPUs of the local Ray cluster (--executor ray, no --address);
+    default one per core"""
 
     def picking_config(self):
         from armfleet.picking import PICKING_PRESETS

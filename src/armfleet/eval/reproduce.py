@@ -288,7 +288,7 @@ class Run:
 
     # ------------------------------------------------------------ baselines
     def unit_baselines(self):
-        path = self.out / "units" / "baselines" / "eval.json"
+        path = unit_result_path(self.out, ("baselines",))
         if path.exists():
             self.log("baselines: done, skipped")
             return read_json(path, what="unit result")
@@ -314,7 +314,7 @@ class Run:
         """The engineer's reference: the platform's nominal description with its 8 link scales fitted by least
         squares to the end positions of the same 5 demonstrations (``calibrate_scales``), then IK to each held-out
         goal on the calibrated description, executed (clipped to the limits) on the true robot."""
-        path = self.out / "units" / "calibrated_ik" / "eval.json"
+        path = unit_result_path(self.out, ("calibrated_ik",))
         if path.exists():
             self.log("calibrated IK: done, skipped")
             return read_json(path, what="unit result")
@@ -333,7 +333,7 @@ class Run:
 
     # ------------------------------------------------------------ meta-learners
     def unit_method(self, scenario: str, method: str, seed: int = 0):
-        unit = self.out / "units" / scenario / method / f"seed-{seed}"
+        unit = unit_result_path(self.out, (scenario, method, seed)).parent
         key = self.seed_key(seed)
         if (unit / "eval.json").exists():
             self.log(f"{scenario}/{method}/seed-{seed}: done, skipped")
@@ -488,6 +488,14 @@ def summarize_scenario(unit_results: dict, baselines: dict, test_labels: list[st
 _ATTACHED: dict[tuple[str, ReproduceConfig, str], Run] = {}
 
 
+def unit_result_path(out: str | Path, unit: tuple) -> Path:
+    """Where the result of grid unit ``unit`` (see :func:`run_unit`) is written: the unit is done when it exists."""
+    if len(unit) == 1:
+        return Path(out) / "units" / unit[0] / "eval.json"
+    scenario, method, seed = unit
+    return Path(out) / "units" / scenario / method / f"seed-{seed}" / "eval.json"
+
+
 def run_unit(out: str, cfg: ReproduceConfig, token: str, unit: tuple) -> dict:
     """Work unit of the grid: ``("baselines",)``, ``("calibrated_ik",)`` or ``(scenario, method, seed)`` of the run
     at ``out``, whose data, VAE and sub-policy are done; ``token`` names the reproduce call (a later call on the
@@ -535,12 +543,20 @@ def _reproduce(run: Run, cfg: ReproduceConfig, preset: str, command: str | None)
     tick("reference")
     token = uuid.uuid4().hex
     _ATTACHED[(str(out), cfg, token)] = run
-    found = {}
+    found, todo = {}, []
     try:
-        for i, result in run.executor.map(run_unit, [(str(out), cfg, token, u) for u in grid],
-                                          describe=lambda i: "/".join(map(str, grid[i]))):
-            found[grid[i]] = result
-            tick("/".join(map(str, grid[i])))
+        for u in grid:  # a finished unit is read here (and logged as skipped), never sent to a worker
+            if unit_result_path(out, u).exists():
+                found[u] = run_unit(str(out), cfg, token, u)
+                tick("/".join(map(str, u)))
+            else:
+                todo.append(u)
+        if todo and run.executor.name != "local":
+            run.log(f"{len(todo)} unit(s) of the grid on the {run.executor.name} executor")
+        for i, result in run.executor.map(run_unit, [(str(out), cfg, token, u) for u in todo],
+                                          describe=lambda i: "/".join(map(str, todo[i]))):
+            found[todo[i]] = result
+            tick("/".join(map(str, todo[i])))
     finally:
         _ATTACHED.pop((str(out), cfg, token), None)
     baselines = {**found[("baselines",)], **found[("calibrated_ik",)]}

@@ -1,4 +1,5 @@
-"""Where work units run: in this process (``local``, the default) or as Ray tasks (``ray``).
+"""Where work units run: in this process (``local``), in worker processes of this machine (``processes``), or as
+Ray tasks (``ray``).
 
 An executor maps a module-level function over a list of argument tuples and yields ``(index, result)`` as the
 units finish. Units write their large outputs themselves (shards, checkpoints) and return small summaries, so
@@ -7,6 +8,7 @@ the driver's memory does not grow with the size of the work. Each unit must be a
 workers.
 """
 
-from armfleet.executors.base import EXECUTORS, Executor, ExecutorConfig, LocalExecutor, make_executor
+from armfleet.executors.base import EXECUTORS, WORKER_ENV, Executor, ExecutorConfig, LocalExecutor, make_executor
+from armfleet.executors.processes import ProcessExecutor
 
-__all__ = ["EXECUTORS", "Executor", "ExecutorConfig", "LocalExecutor", "make_executor"]
+__all__ = ["EXECUTORS", "WORKER_ENV", "Executor", "ExecutorConfig", "LocalExecutor", "ProcessExecutor", "make_executor"]

@@ -8,16 +8,28 @@ from typing import Any, Protocol
 
 from armfleet.errors import ConfigError, ExecutorError
 
-EXECUTORS = ("local", "ray")
+
+#: environment of every worker process (``processes`` and Ray workers): one thread each for XLA, Eigen and BLAS,
+#: JAX on the CPU. XLA's flags are part of JAX's compilation-cache key, so workers share compiled programs with
+#: each other, not with a driver that runs with XLA's defaults; the flags do not change results (tested).
+WORKER_ENV = {
+    "JAX_PLATFORMS": "cpu",
+    "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
+    "OMP_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "PYTHONWARNINGS": "ignore",
+}
 
 
 @dataclasses.dataclass(frozen=True)
 class ExecutorConfig:
     """Which executor runs the work units.
 
-    name: ``local`` (this process, one unit after another) or ``ray``; address: an existing Ray cluster
-    (``auto`` or ``HOST:PORT``; None starts a local one); workers: CPUs of a local Ray cluster (None: all);
-    retries: how often Ray reruns a unit whose worker died (a unit that raises is not rerun: it is reported).
+    name: ``local`` (this process, one unit after another), ``processes`` (worker processes of this machine) or
+    ``ray``; address: an existing Ray cluster (``auto`` or ``HOST:PORT``; None starts a local one); workers: the
+    worker processes, or the CPUs of a local Ray cluster (None: one per core); retries: how often Ray reruns a unit
+    whose worker died (a unit that raises is not rerun: it is reported).
     """
 
     name: str = "local"
@@ -26,12 +38,15 @@ class ExecutorConfig:
     retries: int = 2
 
     def __post_init__(self):
-        if self.name not in EXECUTORS:
-            raise ConfigError(f"--executor {self.name!r} is not one of {', '.join(EXECUTORS)}")
+        if self.name not in FACTORIES:
+            raise ConfigError(f"--executor {self.name!r} is not one of {', '.join(FACTORIES)}")
         if self.workers is not None and (isinstance(self.workers, bool) or self.workers < 1):
             raise ConfigError(f"--workers {self.workers} must be at least 1")
         if self.retries < 0:
             raise ConfigError(f"retries {self.retries} must be at least 0")
+        if self.workers is not None and self.name == "local":
+            raise ConfigError(f"--workers {self.workers} needs --executor processes or ray (local runs every unit in "
+                              "this process)")
         if self.address is not None and self.name != "ray":
             raise ConfigError(f"--address {self.address!r} needs --executor ray")
 
@@ -66,11 +81,34 @@ class LocalExecutor:
             yield i, result
 
 
-def make_executor(cfg: ExecutorConfig = ExecutorConfig()) -> Executor:
-    """The executor of ``cfg``. For Ray this connects to (or starts) the cluster at once, before this process
-    runs any JAX computation."""
-    if cfg.name == "local":
-        return LocalExecutor()
+def _processes(cfg: ExecutorConfig) -> Executor:
+    from armfleet.executors.processes import ProcessExecutor
+
+    return ProcessExecutor(cfg)
+
+
+def _ray(cfg: ExecutorConfig) -> Executor:
     from armfleet.executors.ray import RayExecutor
 
     return RayExecutor(cfg)
+
+
+#: the factory of each executor (imported when chosen: Ray is an optional extra)
+FACTORIES: dict[str, Callable[[ExecutorConfig], Executor]] = {
+    "local": lambda cfg: LocalExecutor(), "processes": _processes, "ray": _ray}
+
+
+def make_executor(cfg: ExecutorConfig = ExecutorConfig()) -> Executor:
+    """The executor of ``cfg``. For Ray this connects to (or starts) the cluster at once, before this process
+    runs any JAX computation."""
+    return FACTORIES[cfg.name](cfg)
+
+
+def first_line(exc: BaseException) -> str:
+    """The first line of an exception's message (a unit's failure is reported in one line)."""
+    text = str(exc).strip().splitlines()
+    return text[0] if text else ""
+
+
+#: the executors' names
+EXECUTORS = tuple(FACTORIES)

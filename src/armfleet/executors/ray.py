@@ -12,17 +12,7 @@ from __future__ import annotations
 import os
 
 from armfleet.errors import ConfigError, ExecutorError
-from armfleet.executors.base import ExecutorConfig
-
-#: environment of every worker process: one thread each for XLA, Eigen and BLAS, JAX on the CPU
-WORKER_ENV = {
-    "JAX_PLATFORMS": "cpu",
-    "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
-    "OMP_NUM_THREADS": "1",
-    "OPENBLAS_NUM_THREADS": "1",
-    "MKL_NUM_THREADS": "1",
-    "PYTHONWARNINGS": "ignore",
-}
+from armfleet.executors.base import WORKER_ENV, ExecutorConfig, first_line
 
 
 def _ray():
@@ -63,7 +53,7 @@ class RayExecutor:
                 result = ray.get(ref)
             except ray.exceptions.RayTaskError as exc:
                 cause = exc.cause if getattr(exc, "cause", None) is not None else exc
-                failures.append(f"work unit {describe(i)} failed: {type(cause).__name__}: {_first_line(cause)}")
+                failures.append(f"work unit {describe(i)} failed: {type(cause).__name__}: {first_line(cause)}")
                 continue
             except (ray.exceptions.WorkerCrashedError, ray.exceptions.NodeDiedError,
                     ray.exceptions.RayError) as exc:
@@ -75,7 +65,3 @@ class RayExecutor:
             more = f" (and {len(failures) - 1} more)" if len(failures) > 1 else ""
             raise ExecutorError(f"{failures[0]}{more}; what finished is kept: rerun the command to resume")
 
-
-def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return text[0] if text else ""

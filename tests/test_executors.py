@@ -1,0 +1,96 @@
+"""The ``processes`` executor (worker processes of this machine, the CLI's default): every unit's result handed
+over, failures named, workers with the one-thread environment that die with the command. That its results equal
+the in-process ones bit for bit is checked on the dataset and the reproduce grid in test_ray.py."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from armfleet.errors import ConfigError, ExecutorError
+from armfleet.executors import WORKER_ENV, ExecutorConfig, make_executor
+
+# the functions below are pickled by reference: a worker imports this module (on the driver's sys.path)
+
+
+def _fails_on_two(x):
+    if x == 2:
+        raise ValueError("unit two is broken")
+    return x * 10
+
+
+def _environment(_):
+    return {name: os.environ.get(name) for name in WORKER_ENV}
+
+
+def _dies_on_one(x):
+    if x == 1:
+        os._exit(1)  # the worker process dies (as under the OOM killer or kill -9)
+    return x
+
+
+def test_every_unit_is_handed_over_and_one_that_raises_is_named():
+    executor = make_executor(ExecutorConfig(name="processes", workers=2))
+    seen = {}
+    with pytest.raises(ExecutorError, match=r"unit item-2 failed: ValueError: unit two is broken.*rerun"):
+        for i, value in executor.map(_fails_on_two, [(x,) for x in range(5)], describe=lambda i: f"item-{i}"):
+            seen[i] = value
+    assert seen == {0: 0, 1: 10, 3: 30, 4: 40}  # every other unit finished and was handed over
+    # the workers run with the Ray workers' environment: one XLA/BLAS thread each
+    assert all(env == WORKER_ENV for _, env in executor.map(_environment, [(0,), (1,)]))
+
+
+def test_a_worker_that_dies_is_reported_as_lost():
+    executor = make_executor(ExecutorConfig(name="processes", workers=1))
+    with pytest.raises(ExecutorError, match=r"unit 1 was lost \(a worker process died\)"):
+        list(executor.map(_dies_on_one, [(0,), (1,), (2,)]))
+
+
+def test_workers_is_an_option_of_processes_and_ray_only():
+    with pytest.raises(ConfigError, match="--workers 2 needs --executor processes or ray"):
+        ExecutorConfig(name="local", workers=2)
+    with pytest.raises(ConfigError, match="--workers 0 must be at least 1"):
+        ExecutorConfig(name="processes", workers=0)
+
+
+_DRIVER = """
+import json, sys, time
+from armfleet.executors import ExecutorConfig, make_executor
+from test_executors import _sleep_forever
+ex = make_executor(ExecutorConfig(name="processes", workers=1))
+list(ex.map(_sleep_forever, [(sys.argv[1],)]))
+"""
+
+
+def _sleep_forever(path):
+    with open(path + ".tmp", "w") as f:
+        json.dump(os.getpid(), f)
+    os.replace(path + ".tmp", path)
+    time.sleep(600)
+
+
+def test_workers_die_with_a_killed_command(tmp_path):
+    # a SIGKILLed run must leave no worker behind to go on writing units into the directory a rerun resumes
+    pid_file = tmp_path / "worker.pid"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([os.path.dirname(__file__), *sys.path])}
+    driver = subprocess.Popen([sys.executable, "-c", _DRIVER, str(pid_file)], env=env)
+    deadline = time.time() + 120
+    while not pid_file.exists() and time.time() < deadline and driver.poll() is None:
+        time.sleep(0.05)
+    assert pid_file.exists(), "the worker never started"
+    worker = json.loads(pid_file.read_text())
+    driver.send_signal(signal.SIGKILL)
+    driver.wait()
+    for _ in range(100):  # the kernel delivers the worker's SIGKILL as its parent exits
+        try:
+            os.kill(worker, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.05)
+    else:
+        os.kill(worker, signal.SIGKILL)
+        pytest.fail(f"worker {worker} outlived its killed driver")
