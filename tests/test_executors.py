@@ -10,6 +10,7 @@ import sys
 import time
 
 import pytest
+from conftest import run_cli
 
 from armfleet.errors import ConfigError, ExecutorError
 from armfleet.executors import WORKER_ENV, ExecutorConfig, make_executor
@@ -50,11 +51,17 @@ def test_a_worker_that_dies_is_reported_as_lost():
         list(executor.map(_dies_on_one, [(0,), (1,), (2,)]))
 
 
-def test_workers_is_an_option_of_processes_and_ray_only():
+def test_workers_is_an_option_of_processes_and_ray_only(tmp_path):
     with pytest.raises(ConfigError, match="--workers 2 needs --executor processes or ray"):
         ExecutorConfig(name="local", workers=2)
     with pytest.raises(ConfigError, match="--workers 0 must be at least 1"):
         ExecutorConfig(name="processes", workers=0)
+    # generate runs in this process unless told otherwise: --workers alone is refused, not ignored
+    run = run_cli("generate", "--out", tmp_path / "data", "--workers", "2", ok=False)
+    assert run.returncode == 2 and "Traceback" not in run.stderr
+    assert run.stderr.strip().splitlines() == ["error: --workers 2 needs --executor processes or ray (local runs "
+                                               "every unit in this process)"]
+    assert not (tmp_path / "data").exists()
 
 
 _DRIVER = """
