@@ -1,6 +1,7 @@
 """The --out rules (armfleet.io): what may be created, replaced or resumed, and what is always left untouched."""
 
 import os
+import re
 import stat
 import subprocess
 import sys
@@ -222,6 +223,7 @@ def test_the_cli_keeps_compiled_programs_in_the_user_cache_and_the_results_do_no
                              env={**env, "XDG_CACHE_HOME": str(tmp_path / "cache")})
         assert run.returncode == 0, run.stderr[-2000:]
         assert list((tmp_path / "cache" / "armfleet" / "xla").iterdir()), "no compiled program was kept"
+        assert "persistent compilation cache" not in run.stderr  # JAX's warning of a cache it cannot read or write
     with np.load(tmp_path / "cold" / "shards" / "robots-0000000.npz") as x, \
             np.load(tmp_path / "warm" / "shards" / "robots-0000000.npz") as y:
         for key in x.files:  # the same dataset from programs compiled and from programs loaded
@@ -230,3 +232,12 @@ def test_the_cli_keeps_compiled_programs_in_the_user_cache_and_the_results_do_no
                          env={**env, "XDG_CACHE_HOME": str(tmp_path / "cache2"), "ARMFLEET_XLA_CACHE": "0"})
     assert off.returncode == 0, off.stderr[-2000:]
     assert not (tmp_path / "cache2").exists()
+
+
+def test_the_core_install_has_what_the_compilation_cache_needs():
+    # the Quick start installs no extra; JAX's size-limited cache (cli/main.py) then needs filelock, which only
+    # Ray brought before: without it every cache read of `armfleet reproduce` warned and failed
+    import tomllib
+
+    project = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())["project"]
+    assert "filelock" in {re.split(r"[<>=!~ ]", dep)[0] for dep in project["dependencies"]}
