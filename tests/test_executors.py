@@ -101,3 +101,15 @@ def test_workers_die_with_a_killed_command(tmp_path):
     else:
         os.kill(worker, signal.SIGKILL)
         pytest.fail(f"worker {worker} outlived its killed driver")
+
+
+def test_a_machine_without_worker_processes_is_told_to_run_locally(monkeypatch):
+    import armfleet.executors.processes as processes
+
+    def no_semaphores(*args, **kwargs):  # what multiprocessing raises where /dev/shm is missing
+        raise OSError(38, "Function not implemented")
+
+    monkeypatch.setattr(processes, "ProcessPoolExecutor", no_semaphores)
+    executor = make_executor(ExecutorConfig(name="processes", workers=2))
+    with pytest.raises(ConfigError, match=r"worker processes cannot start here .*rerun with --executor local"):
+        list(executor.map(_fails_on_two, [(0,)]))

@@ -16,7 +16,7 @@ import signal
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 
-from armfleet.errors import ExecutorError
+from armfleet.errors import ConfigError, ExecutorError
 from armfleet.executors.base import WORKER_ENV, ExecutorConfig, first_line
 
 
@@ -43,8 +43,11 @@ class ProcessExecutor:
     def map(self, fn, args, *, describe=str):
         if not args:
             return
-        pool = ProcessPoolExecutor(min(self.workers, len(args)), mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=_start_worker, initargs=(dict(WORKER_ENV),))
+        try:
+            pool = ProcessPoolExecutor(min(self.workers, len(args)), mp_context=multiprocessing.get_context("spawn"),
+                                       initializer=_start_worker, initargs=(dict(WORKER_ENV),))
+        except OSError as exc:  # no POSIX semaphores (a sandbox without /dev/shm), no processes left
+            raise ConfigError(f"worker processes cannot start here ({exc}): rerun with --executor local") from exc
         failures = []
         try:
             pending = {pool.submit(fn, *a): i for i, a in enumerate(args)}
