@@ -110,5 +110,13 @@ def first_line(exc: BaseException) -> str:
     return text[0] if text else ""
 
 
+def raise_failures(failures: list[str]) -> None:
+    """After a multi-worker ``map``: the units that failed (one line each), as one :class:`ExecutorError` naming
+    the first and counting the rest; nothing if none failed."""
+    if failures:
+        more = f" (and {len(failures) - 1} more)" if len(failures) > 1 else ""
+        raise ExecutorError(f"{failures[0]}{more}; what finished is kept: rerun the command to resume")
+
+
 #: the executors' names
 EXECUTORS = tuple(FACTORIES)

@@ -16,12 +16,13 @@ import signal
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 
-from armfleet.errors import ConfigError, ExecutorError
-from armfleet.executors.base import WORKER_ENV, ExecutorConfig, first_line
+from armfleet.errors import ConfigError
+from armfleet.executors.base import WORKER_ENV, ExecutorConfig, first_line, raise_failures
 
 
 def _start_worker(env: dict[str, str]) -> None:
-    """Runs first in every worker, before any JAX computation (XLA reads its flags when its client starts)."""
+    """Runs first in every worker, before any JAX computation (XLA reads its flags when its client starts). The
+    persistent compilation cache's settings need nothing here: they come with the driver's environment."""
     os.environ.update(env)
     try:  # Linux: die with the parent, so a SIGKILLed command leaves no worker running
         import ctypes
@@ -29,7 +30,6 @@ def _start_worker(env: dict[str, str]) -> None:
         ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         pass
-    # the persistent compilation cache's settings come with the driver's environment (cli.main sets them there)
 
 
 class ProcessExecutor:
@@ -66,6 +66,4 @@ class ProcessExecutor:
                     yield i, result
         finally:  # on an error in the caller too: nothing queued starts, the running units finish
             pool.shutdown(wait=True, cancel_futures=True)
-        if failures:
-            more = f" (and {len(failures) - 1} more)" if len(failures) > 1 else ""
-            raise ExecutorError(f"{failures[0]}{more}; what finished is kept: rerun the command to resume")
+        raise_failures(failures)

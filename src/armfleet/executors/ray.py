@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import os
 
-from armfleet.errors import ConfigError, ExecutorError
-from armfleet.executors.base import WORKER_ENV, ExecutorConfig, first_line
+from armfleet.errors import ConfigError
+from armfleet.executors.base import WORKER_ENV, ExecutorConfig, first_line, raise_failures
 
 
 def _ray():
@@ -61,7 +61,5 @@ class RayExecutor:
                                 f"{type(exc).__name__})")
                 continue
             yield i, result
-        if failures:
-            more = f" (and {len(failures) - 1} more)" if len(failures) > 1 else ""
-            raise ExecutorError(f"{failures[0]}{more}; what finished is kept: rerun the command to resume")
+        raise_failures(failures)
 
