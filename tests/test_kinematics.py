@@ -57,6 +57,26 @@ def test_exported_variant_urdf_agrees_with_fk(tmp_path, rng):
         np.testing.assert_allclose(robot.fk(qs), pin_positions(path, robot, qs, "world"), atol=1e-9, rtol=0)
 
 
+def test_tool_points_inside_out_equal_the_frames_and_pinocchio(tmp_path, rng):
+    """tool_points (the point only, applied from the tip inwards) against chain_frames' tool point in float64
+    (the same maths, so to rounding) and against pinocchio on exported variant URDFs; its float32 JAX form
+    (the task-space term, EM's reward) to 2 micrometres."""
+    import jax.numpy as jnp
+
+    from armfleet.robots import tool_points
+
+    for robot in make_fleet(PLATFORMS, 2, seed=7):
+        params, qs = robot.kin_params(), random_q(robot, 100, rng)
+        ours = tool_points(params, qs, np)
+        np.testing.assert_allclose(ours, chain_frames(params, qs).points[:, -1], atol=1e-12, rtol=0)
+        path = tmp_path / f"{robot.name}.urdf"
+        robot.to_urdf(path)
+        np.testing.assert_allclose(ours, pin_positions(path, robot, qs, "world"), atol=1e-9, rtol=0)
+        f32 = type(params)(*(jnp.asarray(a, jnp.float32) for a in params))
+        np.testing.assert_allclose(np.asarray(tool_points(f32, jnp.asarray(qs, jnp.float32))), ours, atol=2e-6,
+                                   rtol=0)
+
+
 def test_variants_differ_from_nominal():
     nominal = load("panda")
     variant = make_fleet(["panda"], 1, seed=0)[0]

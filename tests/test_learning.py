@@ -7,8 +7,8 @@ import pytest
 
 from armfleet.checkpoint import load_checkpoint, save_checkpoint
 from armfleet.data import GenerateConfig, TargetConfig, generate
-from armfleet.errors import FileFormatError
-from armfleet.meta import METHODS, MethodConfig, Support, TrainConfig, adapt_samples, init, meta_train
+from armfleet.errors import ConfigError, FileFormatError
+from armfleet.meta import METHODS, MethodConfig, Support, TrainConfig, adapt_samples, init, meta_train, meta_train_runs
 from armfleet.meta import OracleConfig, best_sample, predict, task_loss, train_oracle
 from armfleet.models import N_PARAMS, decode, init_decoder, train_vae, trajectory_loss
 from armfleet.policy import PolicyConfig, train_em
@@ -132,6 +132,13 @@ def test_blr_meta_trains_as_ours_then_fits_only_its_ratio_and_noise(tiny_fleet):
     for name, value in ours.items():
         jax.tree_util.tree_map(lambda x, y: np.testing.assert_array_equal(np.asarray(x), np.asarray(y),
                                                                           err_msg=name), blr[name], value)
+    # so a run that trains ours gives blr that training (trained=) and only calibrates: the same bits as above
+    shared = meta_train_runs(cfg, tcfg, data, ids[None], keys=jax.random.PRNGKey(0)[None],
+                             trained=jax.tree_util.tree_map(lambda a: a[None], ours))
+    jax.tree_util.tree_map(lambda x, y: np.testing.assert_array_equal(np.asarray(x)[0], np.asarray(y)), shared, blr)
+    with pytest.raises(ConfigError, match="not trained as another method"):
+        meta_train_runs(MethodConfig(method="maml"), tcfg, data, ids[None], keys=jax.random.PRNGKey(0)[None],
+                        trained=jax.tree_util.tree_map(lambda a: a[None], ours))
     start = {**ours, "log_ratio": jnp.asarray(0.0, jnp.float32), "log_noise": jnp.full(98, -4.0, jnp.float32)}
     assert float(blr["log_ratio"]) != 0.0 and not np.allclose(np.asarray(blr["log_noise"]), -4.0)
     fdata = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), data)
@@ -248,6 +255,37 @@ def test_blr_samples_have_the_posterior_covariance_and_the_nll_trains_only_the_n
     best = np.log(np.mean(r2 / (1 + lev)[:, None]))
     nll = lambda s: float(blr_predictive_nll(theta, gram, jnp.full(98, s), support, query, weight))  # noqa: E731
     assert nll(best) < min(nll(best - 0.05), nll(best + 0.05))
+
+
+def test_blr_noise_scale_is_the_prior_residuals_quadratic_form_and_about_one_under_the_model(x64):
+    """kappa from the posterior mean equals sum_j r_j^T C^-1 r_j / sigma_j^2 / (98 K) computed from the prior's
+    residuals r = T - H W0 directly (the push-through identity of its docstring); and for targets drawn from the
+    model itself (T_j ~ N(H W0_j, sigma_j^2 C)) its mean over 400 draws is 1 (tolerance 0.05: its standard
+    error is about 0.003 here, 98 x 5 targets a draw)."""
+    from armfleet.meta import blr_noise_scale, blr_posterior
+    from armfleet.models.decoder import unflatten
+
+    support = _support(jax.random.PRNGKey(11))
+    phi = init_decoder(jax.random.PRNGKey(12)).astype(jnp.float64)
+    log_ratio, log_noise = jnp.asarray(0.3), jnp.linspace(-3.0, -1.0, 98)
+    w1, b1, w2, b2 = (np.asarray(a) for a in unflatten(phi))
+    h = np.concatenate([np.maximum(np.asarray(support.alpha) @ w1 + b1, 0), np.ones((5, 1))], axis=1)
+    c = np.eye(5) + h @ h.T / np.exp(0.3)
+    prior_mean = h @ np.concatenate([w2, b2[None]])
+
+    def direct(tau):
+        r = tau - prior_mean
+        return np.sum(np.einsum("kj,kl,lj->j", r, np.linalg.inv(c), r) / np.exp(np.asarray(log_noise))) / (98 * 5)
+
+    def kappa(tau):
+        s = Support(support.alpha, jnp.asarray(tau))
+        return float(blr_noise_scale(blr_posterior(phi, s, log_ratio)[0], s, log_ratio, log_noise))
+
+    np.testing.assert_allclose(kappa(np.asarray(support.tau)), direct(np.asarray(support.tau)), rtol=1e-9)
+    rng = np.random.default_rng(0)
+    chol = np.linalg.cholesky(c)
+    draws = [prior_mean + chol @ rng.normal(size=(5, 98)) * np.exp(0.5 * np.asarray(log_noise)) for _ in range(400)]
+    assert abs(np.mean([kappa(t) for t in draws]) - 1.0) < 0.05
 
 
 def test_end_loss_is_the_squared_task_space_miss_and_its_meta_gradient_matches_fd(x64):
@@ -371,3 +409,16 @@ def test_small_spd_solves_match_numpy(x64):
     np.testing.assert_allclose(low @ np.asarray(solve_lower(jnp.asarray(low), jnp.asarray(b))), b, atol=1e-10)
     up = np.swapaxes(low, -1, -2)
     np.testing.assert_allclose(up @ np.asarray(solve_upper(jnp.asarray(up), jnp.asarray(b))), b, atol=1e-10)
+
+
+def test_epochs_for_meets_min_steps_and_max_steps_wins():
+    """The paper preset's budgets: (a) trains 97 robots per split (3 steps an epoch), (b) 388 (12), (c) 291 (9)."""
+    from armfleet.meta.train import epochs_for
+
+    assert epochs_for(TrainConfig(), 97) == 1000  # the paper's rule: epochs
+    assert epochs_for(TrainConfig(min_steps=6000), 97) == 2000
+    assert epochs_for(TrainConfig(min_steps=6001), 97) == 2001  # rounded up to whole epochs
+    assert epochs_for(TrainConfig(min_steps=6000), 388) == 1000  # already 12,000 steps
+    assert epochs_for(TrainConfig(min_steps=6000, max_steps=1000), 291) == 111  # the cap wins
+    with pytest.raises(ConfigError, match="min_steps 0 must be"):
+        TrainConfig(min_steps=0)

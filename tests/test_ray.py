@@ -128,7 +128,11 @@ def test_tiny_reproduce_grid_through_ray_and_processes_equals_local(cluster, tmp
         methods=("ours", "maml", "blr"), scenarios=("b",), n_test=2,
         oracle=dataclasses.replace(quick.oracle, steps=100),
         seeds=2)  # otherwise test_reproduce's TINY, so that the programs compiled here serve it (conftest's cache)
-    local = reproduce(tmp_path / "local", cfg, preset="quick")
+    logs = []
+    local = reproduce(tmp_path / "local", cfg, preset="quick", log=logs.append)
+    # blr's meta-training is ours' (Method.trained_as): its units run after ours' and reuse their training
+    assert [m for m in logs if "trained as ours" in m] == [f"b/blr/seed-{k}: trained as ours (its checkpoint), "
+                                                            "calibrating" for k in (0, 1)]
     shutil.copytree(tmp_path / "local", tmp_path / "ray")  # same data, VAE and sub-policy: only the grid reruns
     for name in ("units", "models", "results.json", "report.md", "figures"):
         target = tmp_path / "ray" / name

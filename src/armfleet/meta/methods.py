@@ -300,6 +300,29 @@ def blr_predictive_nll(theta, g, log_noise, support: Support, query: Support, qu
     return jnp.sum(nll * query_weight) / jnp.maximum(jnp.sum(query_weight), 1.0)
 
 
+def blr_noise_scale(theta, support: Support, log_ratio, log_noise):
+    """kappa, the task's own scale of the noise variances, from its K demonstrations (empirical Bayes; beyond a
+    fixed sigma_j, whose region is as narrow on a platform never seen as on the training robots).
+
+    Under the model of :func:`blr_posterior` the support's targets of column j are T_j ~ N(H W0_j, kappa
+    sigma_j^2 C), C = I + H H^T / rho (K x K), with kappa = 1 on the training robots. The maximum-likelihood
+    kappa over all K x 98 targets, with r_j = T_j - H W0_j, is
+
+        kappa = sum_j r_j^T C^{-1} r_j / sigma_j^2 / (98 K),
+
+    about 1 where the prior is right and larger where the demonstrations disagree with it. The posterior
+    mean's residuals are r'_j = T_j - H M_j = C^{-1} r_j (push-through identity), so r_j^T C^{-1} r_j =
+    r'_j^T C r'_j: kappa from the posterior mean theta (938,) alone. Returns a scalar (floored at 1e-6)."""
+    from armfleet.models.decoder import decode, unflatten
+
+    w1, b1, _, _ = unflatten(theta)
+    h = _features(w1, b1, support.alpha)  # (K, 9)
+    c = jnp.eye(h.shape[0], dtype=h.dtype) + h @ h.T / jnp.exp(log_ratio)
+    r = support.tau - decode(theta, support.alpha)  # (K, 98)
+    q = jnp.sum(r * (c @ r), axis=0)  # r'_j^T C r'_j (98,)
+    return jnp.maximum(jnp.mean(q / jnp.exp(log_noise)) / h.shape[0], 1e-6)
+
+
 def _blr_adapt(params, support, key, cfg):
     """The posterior mean given z ~ q(z | support) (the key's first half, as in :func:`_blr_sample`), the prior
     centred at ours' adapted decoder."""
@@ -314,7 +337,13 @@ def _blr_sample(params, support, key, cfg):
     k_z, k_w = jax.random.split(key)
     phi, kl = _ours_adapt(params, support, k_z, cfg)
     theta, g = blr_posterior(phi, support, params["log_ratio"])
-    return blr_sample(theta, g, params["log_noise"], k_w), kl
+    return blr_sample(theta, g, _task_log_noise(params, theta, support), k_w), kl
+
+
+def _task_log_noise(params, theta, support):
+    """log(kappa sigma_j^2) (98,): the calibrated noise scales times the task's own :func:`blr_noise_scale`."""
+    kappa = blr_noise_scale(theta, support, params["log_ratio"], params["log_noise"])
+    return params["log_noise"] + jnp.log(kappa)
 
 
 def _blr_aux(params, state, support, query, query_weight, cfg):
@@ -324,7 +353,8 @@ def _blr_aux(params, state, support, query, query_weight, cfg):
 
     w1, b1, _, _ = unflatten(state)
     g, _ = blr_gram(w1, b1, support, params["log_ratio"])
-    return blr_predictive_nll(state, g, params["log_noise"], support, query, query_weight)
+    log_noise = _task_log_noise(params, jax.lax.stop_gradient(state), support)
+    return blr_predictive_nll(state, g, log_noise, support, query, query_weight)
 
 
 class Method(NamedTuple):
@@ -338,7 +368,10 @@ class Method(NamedTuple):
     ``calibrated``: parameters fitted after meta-training with every other one fixed, by the outer loss of
     ``adapt`` plus ``aux_loss`` (:func:`armfleet.meta.train.calibrate_runs`); during meta-training they are
     constant and ``aux_loss`` is not added; ``point``: its policy is ``adapt``'s one state (blr: the posterior
-    mean), and the ``sample`` draws only give its predictive region (their end positions' spread)."""
+    mean), and the ``sample`` draws only give its predictive region (their end positions' spread);
+    ``trained_as``: another method whose meta-training this one's is, bit for bit (the same init bits for the
+    shared parameters, loss and keys; its own parameters are the calibrated ones, constant until calibration),
+    so a run of both trains once (:func:`armfleet.meta.train.meta_train_runs`' ``trained``)."""
 
     init: object
     adapt: object
@@ -350,6 +383,7 @@ class Method(NamedTuple):
     train_adapt: object = None
     calibrated: tuple[str, ...] = ()
     point: bool = False
+    trained_as: str | None = None
 
 
 #: the registry of meta-learners: the paper's four, and ``blr`` (beyond the paper: ours, then a closed-form
@@ -361,7 +395,7 @@ REGISTRY: dict[str, Method] = {
     "avi": Method(_avi_init, _generated, _decoder_predict, task_latent=True, single_solution=False),
     "blr": Method(_blr_init, _blr_adapt, _decoder_predict, task_latent=True, single_solution=False,
                   sample=_blr_sample, aux_loss=_blr_aux, train_adapt=_ours_adapt,
-                  calibrated=("log_ratio", "log_noise"), point=True),
+                  calibrated=("log_ratio", "log_noise"), point=True, trained_as="ours"),
 }
 
 
@@ -438,4 +472,4 @@ __all__ = ["EndTarget", "END_SCALE", "end_loss",
            "METHODS", "MethodConfig", "Support", "adapt", "adapt_policies", "adapt_samples", "encode_task", "init",
            "inner_step",
            "predict", "predict_many", "support_loss", "task_loss", "trajectory_loss", "REGISTRY", "Method",
-           "blr_posterior", "blr_predictive_nll", "blr_sample", "decode_many"]
+           "blr_noise_scale", "blr_posterior", "blr_predictive_nll", "blr_sample", "decode_many"]

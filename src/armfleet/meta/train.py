@@ -24,6 +24,10 @@ from armfleet.errors import ConfigError
 from armfleet.meta.methods import REGISTRY, SHOTS, EndTarget, MethodConfig, Support, init, task_loss
 
 
+#: learning-rate schedules of TrainConfig.schedule
+SCHEDULES = ("constant", "cosine", "tail")
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """The paper's budget (Sec. V-B): Adam 1e-4, 1000 epochs, beta = 5e-3; beyond the paper, the task-space term
@@ -41,12 +45,16 @@ class TrainConfig:
     #: draw the meta-batch's robots so that every platform (TaskData.group) is drawn equally often, whatever
     #: its number of training robots (beyond the paper, which draws robots uniformly; matters in (d))
     balance_platforms: bool = False
-    #: the learning rate over the training: "constant" (the paper's Adam) or "cosine" (a short linear warm-up
-    #: to ``learning_rate``, then cosine decay to 1% of it at the last step)
+    #: the learning rate over the training: "constant" (the paper's Adam), "cosine" (a short linear warm-up
+    #: to ``learning_rate``, then cosine decay to 1% of it at the last step) or "tail" (constant, then a linear
+    #: decay to 1% of it over the last 10% of the steps)
     schedule: str = "constant"
     #: at most this many steps (None: epochs x steps per epoch, the paper's rule): a fixed budget per training
     #: whatever the number of training robots, see :func:`epochs_for`
     max_steps: int | None = None
+    #: at least this many steps (None: epochs x steps per epoch, the paper's rule): a training on few robots,
+    #: whose epochs are few steps, gets more epochs; ``max_steps`` wins where both bind, see :func:`epochs_for`
+    min_steps: int | None = None
 
     def __post_init__(self):
         for name in ("epochs", "meta_batch", "query"):
@@ -59,11 +67,12 @@ class TrainConfig:
             raise ConfigError(f"beta {self.beta} must be a finite number >= 0")
         if not 0 <= self.end_weight < float("inf"):
             raise ConfigError(f"end_weight {self.end_weight} must be a finite number >= 0")
-        if self.schedule not in ("constant", "cosine"):
-            raise ConfigError(f"unknown learning-rate schedule {self.schedule!r}: choose constant or cosine")
-        if self.max_steps is not None and (isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int)
-                                           or self.max_steps < 1):
-            raise ConfigError(f"max_steps {self.max_steps} must be a whole number >= 1 (or None)")
+        if self.schedule not in SCHEDULES:
+            raise ConfigError(f"unknown learning-rate schedule {self.schedule!r}: choose {', '.join(SCHEDULES)}")
+        for name in ("max_steps", "min_steps"):
+            n = getattr(self, name)
+            if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
+                raise ConfigError(f"{name} {n} must be a whole number >= 1 (or None)")
 
 
 def optimizer(cfg: TrainConfig, n_train: int) -> optax.GradientTransformation:
@@ -71,18 +80,27 @@ def optimizer(cfg: TrainConfig, n_train: int) -> optax.GradientTransformation:
     if cfg.schedule == "constant":
         return optax.adam(cfg.learning_rate)
     total = epochs_for(cfg, n_train) * max(1, n_train // cfg.meta_batch)
+    if cfg.schedule == "tail":
+        tail = max(1, total // 10)
+        return optax.adam(optax.join_schedules(
+            [optax.constant_schedule(cfg.learning_rate),
+             optax.linear_schedule(cfg.learning_rate, 0.01 * cfg.learning_rate, tail)], [total - tail]))
     warmup = max(1, min(200, total // 10))
     return optax.adam(optax.warmup_cosine_decay_schedule(0.0, cfg.learning_rate, warmup, max(total, warmup + 1),
                                                          end_value=0.01 * cfg.learning_rate))
 
 
 def epochs_for(cfg: TrainConfig, n_train: int) -> int:
-    """Epochs of a training on ``n_train`` robots: ``cfg.epochs``, or fewer where that would exceed
-    ``cfg.max_steps`` (an epoch is max(1, n_train // meta_batch) steps)."""
+    """Epochs of a training on ``n_train`` robots: ``cfg.epochs``; more where that is fewer than
+    ``cfg.min_steps`` steps (rounded up to whole epochs); fewer where it would exceed ``cfg.max_steps`` (to the
+    nearest whole epoch, at least one). An epoch is max(1, n_train // meta_batch) steps."""
     per_epoch = max(1, n_train // cfg.meta_batch)
+    epochs = cfg.epochs
+    if cfg.min_steps is not None:
+        epochs = max(epochs, -(-cfg.min_steps // per_epoch))
     if cfg.max_steps is None:
-        return cfg.epochs
-    return max(1, min(cfg.epochs, round(cfg.max_steps / per_epoch)))
+        return epochs
+    return max(1, min(epochs, round(cfg.max_steps / per_epoch)))
 
 
 class TaskData(NamedTuple):
@@ -280,14 +298,24 @@ class Resume:
 
 
 def meta_train_runs(method: MethodConfig, cfg: TrainConfig, data: TaskData, train_ids, *, keys: jax.Array,
-                    log=None, resume: Resume | None = None) -> dict:
+                    log=None, resume: Resume | None = None, trained: dict | None = None) -> dict:
     """Independent trainings, one per row of ``train_ids`` (S, n_train) and key (S,), vmapped in one program.
 
     Returns params with a leading run axis S. ``log(metrics)`` once per epoch with the per-run losses (on a
     resumed training, first once for every epoch done before). With ``resume``, the state is saved every
-    ``resume.every`` epochs and an earlier saved state is continued.
+    ``resume.every`` epochs and an earlier saved state is continued. ``trained``: the params (S, ...) of this
+    very training already done as ``REGISTRY[method.method].trained_as`` (the same config, data, ids and keys):
+    the training is skipped, this method's own parameters take their initial values (constant during
+    meta-training) and are calibrated as after a training; the result is the same bits.
     """
     train_ids = np.asarray(train_ids)
+    if trained is not None:
+        if REGISTRY[method.method].trained_as is None:
+            raise ConfigError(f"method {method.method!r} is not trained as another method: it trains itself")
+        k_init = jax.vmap(lambda k: jax.random.split(k)[0])(keys)
+        own = set(jax.eval_shape(lambda: init(k_init[0], method))) - set(trained)
+        start = jax.vmap(lambda k: {n: v for n, v in init(k, method).items() if n in own})(k_init)
+        return _calibrated(method, cfg, data, train_ids, keys, {**trained, **start})
     state, step = make_step(method, cfg, data, train_ids, keys=keys)
     steps_per_epoch = max(1, train_ids.shape[1] // cfg.meta_batch)
     start, metrics = 0, []
@@ -309,11 +337,16 @@ def meta_train_runs(method: MethodConfig, cfg: TrainConfig, data: TaskData, trai
             log(metrics[-1])
         if resume is not None and (epoch + 1) % resume.every == 0 and epoch + 1 < epochs:
             resume.save(state, epoch + 1, metrics)
+    return _calibrated(method, cfg, data, train_ids, keys, state[0])
+
+
+def _calibrated(method: MethodConfig, cfg: TrainConfig, data: TaskData, train_ids, keys, params) -> dict:
+    """The trained params of S runs with the method's ``calibrated`` parameters fitted (as they are without)."""
     if not REGISTRY[method.method].calibrated:
-        return state[0]
+        return params
     fdata = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), data)
     k_run = jax.vmap(lambda k: jax.random.split(k)[1])(keys)
-    return calibrate_runs(state[0], k_run, fdata, jnp.asarray(train_ids), method=method, cfg=cfg,
+    return calibrate_runs(params, k_run, fdata, jnp.asarray(train_ids), method=method, cfg=cfg,
                           n_query=query_size(cfg, fdata))
 
 

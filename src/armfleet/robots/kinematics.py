@@ -77,9 +77,25 @@ def jacobian_from_frames(frames: Frames, xp=np):
     return xp.swapaxes(xp.cross(frames.axes, lever), -1, -2)
 
 
-def tool_points(params: KinParams, q: Float[Array, "... 7"]) -> Float[Array, "... 3"]:
-    """Tool-point positions (..., 3) in JAX; jit- and vmap-able."""
-    return chain_frames(params, q, jnp).points[..., -1, :]
+def tool_points(params: KinParams, q: Float[Array, "... 7"], xp=jnp) -> Float[Array, "... 3"]:
+    """Tool-point positions (..., 3) (metres) of one chain at joint values q (..., 7); jit- and vmap-able.
+
+    The point only, so the product of the module docstring is applied to the tip's origin from the inside out,
+    every factor acting on a vector instead of composing rotation matrices:
+
+        v_8 = t_tip,   v_i = t_i + R_i Rot(a_i, q_i) v_{i+1}   (i = 7 .. 1),   p = b + B v_1
+
+    with ``Rot(a, q) v = v cos q + (a x v) sin q + a (a . v)(1 - cos q)`` (Rodrigues). The same point as
+    :func:`chain_frames` (to rounding); about twice as fast to differentiate, which matters in the task-space
+    term of meta-training and in EM's reward, where it runs every step.
+    """
+    v = xp.broadcast_to(params.origin_pos[N_JOINTS], q.shape[:-1] + (3,))
+    for i in reversed(range(N_JOINTS)):
+        a = params.axes[i]
+        c, s = xp.cos(q[..., i])[..., None], xp.sin(q[..., i])[..., None]
+        v = v * c + xp.cross(a, v) * s + a * xp.sum(a * v, axis=-1, keepdims=True) * (1.0 - c)
+        v = params.origin_pos[i] + _apply(params.origin_rot[i], v, xp)
+    return params.base_pos + _apply(params.base_rot, v, xp)
 
 
 #: jitted batched FK: ``fk_jit(params, q)`` with q (N, 7) -> (N, 3)
