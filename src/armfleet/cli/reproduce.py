@@ -33,7 +33,7 @@ class Reproduce:
     preset: Literal["quick", "paper", "tiny"] = "quick"
     """quick: a smoke run of the whole protocol at reduced size (4 x 24 robots, 150 epochs, one training seed; a few
     minutes on 2 cores; its numbers say nothing about the method); paper: the paper's sizes (400 robots, 200
-    targets, 1000 epochs; 3 training seeds, scenarios a, b, c, d20, the ablation; about 40 min on 2 cores, see
+    targets, 1000 epochs; 3 training seeds, scenarios a, b, c, d20, the ablation; about 45 min on 2 cores, see
     results/paper/report.md); with --experiment picking the sizes of armfleet.picking.PICKING_PRESETS (quick a few
     minutes, paper about 70; tiny: the tests' toy run, picking only)"""
     per_platform: Annotated[int | None, tyro.conf.arg(metavar="INT")] = None

@@ -127,8 +127,8 @@ def verdicts(result: dict) -> list[str]:
 SMOKE = ("> **This is a smoke run**, not a result: the `quick` preset runs the whole protocol at reduced size "
          "({robots} robots, {epochs} epochs, {n_test} novel robots per platform) in a few minutes to show that "
          "everything works. Its numbers are not comparable with the paper preset and say nothing about the "
-         "methods. The real evaluation: `armfleet reproduce --preset paper --out DIR` (3 training seeds, about 40 "
-         "minutes on 2 cores with `--executor ray --workers 2`); "
+         "methods. The real evaluation: `armfleet reproduce --preset paper --out DIR` (3 training seeds, about 45 "
+         "minutes on 2 cores in worker processes, the default executor); "
          "`results/paper/` in the repository holds one.")
 
 

@@ -181,8 +181,10 @@ PRESETS = {
     # * Adam at 4e-3 with the "tail" schedule (constant, then a linear decay to 1% over the last 10% of the
     #   steps) in (a) and (b), instead of the previous release's constant 1e-3 (the paper: 1e-4). In (b), 3 seeds:
     #   constant 1e-3 2.35 / 0.99 / 1.62 cm, tail at 1e-3 2.01 / 0.93 / 0.95, at 2e-3 0.93 / 0.89 / 1.63, at 4e-3
-    #   0.86 / 0.93 / 0.90, at 8e-3 2.46 / 3.01 / 4.91. Chosen on the novel robots' errors (the ablation's
-    #   purpose); the training loss of ours kept falling at 1e-3 up to the last epoch.
+    #   0.86 / 0.93 / 0.90, at 8e-3 2.46 / 3.01 / 4.91 (an experiment run). Chosen on the novel robots' errors
+    #   (the ablation's purpose). The committed run, whose data differ by float rounding only, gave 1.48 / 0.99 /
+    #   1.18 at 4e-3 and 1.17 / 0.99 / 1.41 at constant 1e-3 (the ablation row): in (b) the two are level; a (b)
+    #   training lands 0.9-2.4 cm on bits no setting controls (results/paper, README).
     # * at least 6,000 steps per training (min_steps): (a) trains 97 robots per platform, 3 steps an epoch, so
     #   its 1000 epochs were 3,000 steps against (b)'s 12,000. In (a), 3 seeds, constant 1e-3: 6,000 steps took
     #   ours to 0.97 / 1.04 / 1.15 cm (1.16 / 1.19 / 1.35 at 3,000 in the previous release's results); with
