@@ -144,10 +144,9 @@ def test_blr_meta_trains_as_ours_then_fits_only_its_ratio_and_noise(tiny_fleet):
     fdata = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), data)
     n_query = query_size(tcfg, fdata)
     keys = jax.random.split(jax.random.PRNGKey(7), 8)  # draws the calibration never saw
-    before = np.mean([float(_loss(start, k, fdata, jnp.asarray(ids), cfg, tcfg, n_query, calibrating=True))
-                      for k in keys])
-    after = np.mean([float(_loss(blr, k, fdata, jnp.asarray(ids), cfg, tcfg, n_query, calibrating=True))
-                     for k in keys])
+    loss = jax.jit(lambda p, k: _loss(p, k, fdata, jnp.asarray(ids), cfg, tcfg, n_query, calibrating=True))
+    before = np.mean([float(loss(start, k)) for k in keys])
+    after = np.mean([float(loss(blr, k)) for k in keys])
     assert after < before
 
 

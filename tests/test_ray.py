@@ -1,17 +1,14 @@
 """Scale-out on a local Ray cluster (one per test module, 2 CPUs): the same data and results as the local
 executor, failures reported or retried and never lost, and reruns that resume."""
 
-import dataclasses
-import json
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import sigkill_when
+from conftest import grid_equals_local, sigkill_when
 
 ray = pytest.importorskip("ray")
 
@@ -19,11 +16,7 @@ from armfleet.data import GenerateConfig, TargetConfig, generate, load_dataset  
 from armfleet.data.dataset import ARRAYS  # noqa: E402
 from armfleet.data.shards import shard_name, write_dataset  # noqa: E402
 from armfleet.errors import ExecutorError  # noqa: E402
-from armfleet.eval import PRESETS  # noqa: E402
-from armfleet.eval.reproduce import reproduce  # noqa: E402
 from armfleet.executors import ExecutorConfig, LocalExecutor, make_executor  # noqa: E402
-from armfleet.models import VAEConfig  # noqa: E402
-from armfleet.policy import PolicyConfig  # noqa: E402
 
 ARMFLEET = str(Path(sys.executable).with_name("armfleet"))
 CFG = GenerateConfig(per_platform=6, targets=TargetConfig(count=12))
@@ -118,41 +111,13 @@ def test_interrupted_generate_failed_shard_reported_then_rerun_resumes(cluster, 
     assert_same_dataset(load_dataset(out), generate(CFG))
 
 
+@pytest.mark.slow
 def test_tiny_reproduce_grid_through_ray_and_processes_equals_local(cluster, tmp_path):
-    # the protocol at toy size, 2 training seeds: checks that the grid's units give the same results on Ray and
-    # in worker processes
-    quick = PRESETS["quick"]
-    cfg = quick.__class__(
-        data=GenerateConfig(per_platform=22, targets=TargetConfig(count=24)), vae=VAEConfig(steps=200),
-        policy=PolicyConfig(iterations=10), train=quick.train.__class__(epochs=2, meta_batch=8, learning_rate=1e-3),
-        methods=("ours", "maml", "blr"), scenarios=("b",), n_test=2,
-        oracle=dataclasses.replace(quick.oracle, steps=100),
-        seeds=2)  # otherwise test_reproduce's TINY, so that the programs compiled here serve it (conftest's cache)
-    logs = []
-    local = reproduce(tmp_path / "local", cfg, preset="quick", log=logs.append)
-    # blr's meta-training is ours' (Method.trained_as): its units run after ours' and reuse their training
-    assert [m for m in logs if "trained as ours" in m] == [f"b/blr/seed-{k}: trained as ours (its checkpoint), "
-                                                            "calibrating" for k in (0, 1)]
-    shutil.copytree(tmp_path / "local", tmp_path / "ray")  # same data, VAE and sub-policy: only the grid reruns
-    for name in ("units", "models", "results.json", "report.md", "figures"):
-        target = tmp_path / "ray" / name
-        shutil.rmtree(target) if target.is_dir() else target.unlink()
-    marker = tmp_path / "ray" / "armfleet-output.json"
-    marker.write_text(json.dumps({**json.loads(marker.read_text()), "complete": False}))
-    shutil.copytree(tmp_path / "ray", tmp_path / "processes")
-    through_ray = reproduce(tmp_path / "ray", cfg, preset="quick", executor=cluster)
-    # the CLI's default executor: worker processes of this machine (their programs are the Ray workers', cached)
-    in_processes = reproduce(tmp_path / "processes", cfg, preset="quick",
-                             executor=make_executor(ExecutorConfig(name="processes", workers=2)))
-    for method in ("ours", "maml", "blr", "no_adapt", "oracle", "calibrated_ik"):
-        a = local["scenarios"]["b"]["methods"][method]
-        assert through_ray["scenarios"]["b"]["methods"][method] == a, method
-        assert in_processes["scenarios"]["b"]["methods"][method] == a, method
-    assert len(local["scenarios"]["b"]["methods"]["ours"]["seeds"]["mean_cm"]) == 2
-    # blr's policy is its posterior mean (one per robot and seed); its 20 posterior draws give its region
-    blr = json.loads((tmp_path / "ray" / "units" / "b" / "blr" / "seed-0" / "eval.json").read_text())["per_robot"]
-    assert all(len(r["per_policy_cm"]) == 1 and 0 <= r["coverage90"] <= 1 for r in blr.values())
-    assert (tmp_path / "ray" / "models" / "b-ours" / "config.json").exists()
+    # test_executors.py's grid check with MAML beside them, and through Ray as well (the Ray workers' programs
+    # are cached by the local run); the default suite runs the worker-processes half (slow: 500 s of a 20-minute
+    # suite on a 2-core machine, measured)
+    grid_equals_local(tmp_path, ("ours", "maml", "blr"),
+                       {"ray": cluster, "processes": make_executor(ExecutorConfig(name="processes", workers=2))})
 
 
 _FLAG_PROBE = """

@@ -3,10 +3,10 @@ themselves are :mod:`armfleet.rollout`'s (re-exported here)."""
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
-from scipy import stats
 
 from armfleet.rollout import executed_ends, reaching_errors
 
@@ -18,13 +18,20 @@ def mean_ci95(values) -> tuple[float, float, float]:
     m = float(x.mean())
     if x.size < 2 or np.all(x == x[0]):
         return m, m, m
+    from scipy import stats  # here, not at the top: scipy.stats takes about a second to import, which every
+    # `armfleet` command paid, --help included (measured: 1.1 of the CLI's 4.5 s import on a 2-core machine)
+
     t = float(stats.t.ppf(0.975, x.size - 1))
     half = t * float(x.std(ddof=1)) / math.sqrt(x.size)
     return m, m - half, m + half
 
 
-#: chi-square quantile of 3 degrees of freedom at 0.9: the 90% region of a 3-D Gaussian
-CHI2_3_90 = float(stats.chi2.ppf(0.9, 3))
+@functools.cache
+def chi2_3_90() -> float:
+    """The chi-square quantile of 3 degrees of freedom at 0.9: the 90% region of a 3-D Gaussian."""
+    from scipy import stats
+
+    return float(stats.chi2.ppf(0.9, 3))
 
 
 def coverage90(ends, goals) -> float | None:
@@ -43,7 +50,7 @@ def coverage90(ends, goals) -> float | None:
     cov = np.einsum("sgi,sgj->gij", d, d) / (ends.shape[0] - 1) + 1e-12 * np.eye(3)
     e = np.asarray(goals, dtype=np.float64) - mu
     m2 = np.einsum("gi,gij,gj->g", e, np.linalg.inv(cov), e)
-    return float(np.mean(m2 <= CHI2_3_90))
+    return float(np.mean(m2 <= chi2_3_90()))
 
 
-__all__ = ["CHI2_3_90", "coverage90", "executed_ends", "mean_ci95", "reaching_errors"]
+__all__ = ["chi2_3_90", "coverage90", "executed_ends", "mean_ci95", "reaching_errors"]

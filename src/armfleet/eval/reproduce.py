@@ -376,10 +376,8 @@ class Run:
         data = self.data_by_labels[labels]
         ck = unit / "model"
         keys = jax.vmap(lambda s: jax.random.fold_in(jax.random.fold_in(key, 20), s))(jnp.arange(len(ids)))
-        template = jax.eval_shape(jax.vmap(lambda k: init(k, mcfg)), keys)  # shapes only
         if (ck / "config.json").exists() and read_config(ck, kind="meta-runs").get("epochs") == tcfg.epochs:
-            params = jax.tree_util.tree_map(jnp.asarray, load_checkpoint(ck, template, kind="meta-runs"))
-            curve = [json.loads(line) for line in (ck / "metrics.jsonl").read_text().splitlines()]
+            params, curve = _load_runs(ck, mcfg, keys)
         else:
             self.log(f"{scenario}/{method}/seed-{seed}: training {len(ids)} run(s) on {ids.shape[1]} robots each")
             curve = []
@@ -393,9 +391,7 @@ class Run:
                 trained, curve = trained
             params = meta_train_runs(mcfg, tcfg, data, ids, keys=keys, log=curve.append,
                                      resume=resume, trained=trained)
-            save_checkpoint(ck, params, kind="meta-runs",
-                            config={"method": to_jsonable(mcfg), "train": to_jsonable(tcfg), "labels": labels,
-                                    "epochs": tcfg.epochs, "splits": [s.name for s in split_list]},
+            save_checkpoint(ck, params, kind="meta-runs", config=_runs_config(mcfg, tcfg, labels, split_list),
                             files={"metrics.jsonl": "\n".join(json.dumps(c) for c in curve) + "\n"}, overwrite=True)
             shutil.rmtree(unit / "resume", ignore_errors=True)
         result = {"per_robot": {}, "curve": [c["loss"] for c in curve], "latents": {}}
@@ -430,13 +426,10 @@ class Run:
             return None
         ck = unit_result_path(self.out, (scenario, base, seed)).parent / "model"
         base_cfg = dataclasses.replace(mcfg, method=base)
-        want = json.loads(json.dumps({"method": to_jsonable(base_cfg), "train": to_jsonable(tcfg), "labels": labels,
-                                      "epochs": tcfg.epochs, "splits": [s.name for s in split_list]}))
+        want = json.loads(json.dumps(_runs_config(base_cfg, tcfg, labels, split_list)))  # as read back
         if not (ck / "config.json").exists() or read_config(ck, kind="meta-runs") != want:
             return None
-        template = jax.eval_shape(jax.vmap(lambda k: init(k, base_cfg)), keys)
-        params = jax.tree_util.tree_map(jnp.asarray, load_checkpoint(ck, template, kind="meta-runs"))
-        return params, [json.loads(line) for line in (ck / "metrics.jsonl").read_text().splitlines()]
+        return _load_runs(ck, base_cfg, keys)
 
     def _demo_cm(self, r: int, params, states, support: Support, mcfg: MethodConfig, seed: int) -> float:
         """How far the sampled policies miss their own 5 demonstrations' end positions (cm, mean)."""
@@ -535,6 +528,19 @@ def summarize_scenario(unit_results: dict, baselines: dict, test_labels: list[st
 #: runs attached in this process, by (directory, config, token of the reproduce call): a worker opens a run once
 #: for all the units of one call, and the local executor finds the driver's own run here
 _ATTACHED: dict[tuple[str, ReproduceConfig, str], Run] = {}
+
+
+def _runs_config(mcfg: MethodConfig, tcfg, labels: str, split_list) -> dict:
+    """The config a grid unit's trained runs are saved with: what they were trained on and how."""
+    return {"method": to_jsonable(mcfg), "train": to_jsonable(tcfg), "labels": labels, "epochs": tcfg.epochs,
+            "splits": [s.name for s in split_list]}
+
+
+def _load_runs(ck: Path, mcfg: MethodConfig, keys) -> tuple[dict, list]:
+    """(params with a leading run axis, training curve) of the runs saved in ``ck`` by a unit of ``mcfg``."""
+    template = jax.eval_shape(jax.vmap(lambda k: init(k, mcfg)), keys)  # shapes only
+    params = jax.tree_util.tree_map(jnp.asarray, load_checkpoint(ck, template, kind="meta-runs"))
+    return params, [json.loads(line) for line in (ck / "metrics.jsonl").read_text().splitlines()]
 
 
 def unit_result_path(out: str | Path, unit: tuple) -> Path:

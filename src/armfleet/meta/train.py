@@ -313,9 +313,8 @@ def meta_train_runs(method: MethodConfig, cfg: TrainConfig, data: TaskData, trai
         if REGISTRY[method.method].trained_as is None:
             raise ConfigError(f"method {method.method!r} is not trained as another method: it trains itself")
         k_init = jax.vmap(lambda k: jax.random.split(k)[0])(keys)
-        own = set(jax.eval_shape(lambda: init(k_init[0], method))) - set(trained)
-        start = jax.vmap(lambda k: {n: v for n, v in init(k, method).items() if n in own})(k_init)
-        return _calibrated(method, cfg, data, train_ids, keys, {**trained, **start})
+        own = jax.vmap(lambda k: {n: v for n, v in init(k, method).items() if n not in trained})(k_init)
+        return _calibrated(method, cfg, data, train_ids, keys, {**trained, **own})
     state, step = make_step(method, cfg, data, train_ids, keys=keys)
     steps_per_epoch = max(1, train_ids.shape[1] // cfg.meta_batch)
     start, metrics = 0, []
