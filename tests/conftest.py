@@ -107,7 +107,7 @@ def panda_adapted(tmp_path_factory, trained_model):
 def grid_equals_local(tmp_path, methods, executors):
     """The protocol at toy size in scenario (b), 2 training seeds, run in this process and then by each executor
     of ``executors`` (name -> executor) on a copy of the run's data, VAE and sub-policy: every grid unit gives the
-    same results wherever it runs."""
+    same results wherever it runs. ``methods`` holds ours and blr: blr's units must reuse ours' training."""
     import dataclasses
     import json
     import shutil
