@@ -8,11 +8,11 @@ Usage: python benchmarks/cli_start.py [--repeat 5]
 """
 
 import argparse
-import shutil
 import statistics
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 PROBES = {
     "import ml_dtypes": "import ml_dtypes",
@@ -40,7 +40,7 @@ def main():
     for name, code in PROBES.items():
         s = statistics.median(_seconds([sys.executable, "-c", code]) for _ in range(args.repeat))
         print(f"{name}: {s:.2f} s")
-    script = shutil.which("armfleet") or str(__import__("pathlib").Path(sys.executable).with_name("armfleet"))
+    script = str(Path(sys.executable).with_name("armfleet"))  # this interpreter's install, as the tests run it
     s = statistics.median(_seconds([script, "--help"]) for _ in range(args.repeat))
     print(f"armfleet --help: {s:.2f} s")
 
