@@ -104,55 +104,10 @@ def panda_adapted(tmp_path_factory, trained_model):
     return d
 
 
-def grid_equals_local(tmp_path, methods, executors):
-    """The protocol at toy size in scenario (b), 2 training seeds, run in this process and then by each executor
-    of ``executors`` (name -> executor) on a copy of the run's data, VAE and sub-policy: every grid unit gives the
-    same results wherever it runs. ``methods`` holds ours and blr: blr's units must reuse ours' training."""
-    import dataclasses
-    import json
-    import shutil
-
-    from armfleet.eval import PRESETS
-    from armfleet.eval.reproduce import reproduce
-    from armfleet.models import VAEConfig
-    from armfleet.policy import PolicyConfig
-
-    quick = PRESETS["quick"]
-    cfg = quick.__class__(
-        data=GenerateConfig(per_platform=22, targets=TargetConfig(count=24)), vae=VAEConfig(steps=200),
-        policy=PolicyConfig(iterations=10), train=quick.train.__class__(epochs=2, meta_batch=8, learning_rate=1e-3),
-        methods=methods, scenarios=("b",), n_test=2,
-        oracle=dataclasses.replace(quick.oracle, steps=100),
-        seeds=2)  # otherwise test_reproduce's TINY, so that the programs compiled here serve it (conftest's cache)
-    logs = []
-    local = reproduce(tmp_path / "local", cfg, preset="quick", log=logs.append)
-    # blr's meta-training is ours' (Method.trained_as): its units run after ours' and reuse their training
-    assert [m for m in logs if "trained as ours" in m] == [f"b/blr/seed-{k}: trained as ours (its checkpoint), "
-                                                            "calibrating" for k in (0, 1)]
-    shutil.copytree(tmp_path / "local", tmp_path / "base")  # same data, VAE and sub-policy: only the grid reruns
-    for name in ("units", "models", "results.json", "report.md", "figures"):
-        target = tmp_path / "base" / name
-        shutil.rmtree(target) if target.is_dir() else target.unlink()
-    marker = tmp_path / "base" / "armfleet-output.json"
-    marker.write_text(json.dumps({**json.loads(marker.read_text()), "complete": False}))
-    for name, executor in executors.items():
-        shutil.copytree(tmp_path / "base", tmp_path / name)
-        elsewhere = reproduce(tmp_path / name, cfg, preset="quick", executor=executor)
-        for method in (*methods, "no_adapt", "oracle", "calibrated_ik"):
-            assert elsewhere["scenarios"]["b"]["methods"][method] == local["scenarios"]["b"]["methods"][method], \
-                (name, method)
-        # blr's policy is its posterior mean (one per robot and seed); its 20 posterior draws give its region
-        blr = json.loads((tmp_path / name / "units" / "b" / "blr" / "seed-0" / "eval.json").read_text())["per_robot"]
-        assert all(len(r["per_policy_cm"]) == 1 and 0 <= r["coverage90"] <= 1 for r in blr.values())
-        assert (tmp_path / name / "models" / "b-ours" / "config.json").exists()
-    assert len(local["scenarios"]["b"]["methods"]["ours"]["seeds"]["mean_cm"]) == 2
-
-
-#: the longest tests (about 4 minutes each in the suite on 2 cores), started first: in collection order they came
+#: the longest tests (3 to 6 minutes each in the suite on 2 cores), started first: in collection order they came
 #: last and one of them ran alone at the end (measured: the two workers ended 140 s apart)
-LONGEST_FIRST = ("test_reproduce.py::test_tiny_preset_end_to_end_after_an_interruption",
-                 "test_picking.py::test_tiny_picking_run_end_to_end",
-                 "test_executors.py::test_tiny_reproduce_grid_in_worker_processes_equals_local")
+LONGEST_FIRST = ("test_reproduce.py::test_tiny_preset_end_to_end_after_an_interruption_and_its_units_equal_in_this_"
+                 "process", "test_picking.py::test_tiny_picking_run_end_to_end")
 
 
 def pytest_collection_modifyitems(config, items):

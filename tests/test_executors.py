@@ -1,6 +1,7 @@
 """The ``processes`` executor (worker processes of this machine, the CLI's default): every unit's result handed
 over, failures named, workers with the one-thread environment that die with the command. That its results equal
-the in-process ones bit for bit: the reproduce grid below, the dataset in test_ray.py."""
+the in-process ones bit for bit: the reproduce grid in test_reproduce.py (and, slow, test_ray.py), the dataset in
+test_ray.py."""
 
 import json
 import os
@@ -10,7 +11,7 @@ import sys
 import time
 
 import pytest
-from conftest import grid_equals_local, run_cli
+from conftest import run_cli
 
 from armfleet.errors import ConfigError, ExecutorError
 from armfleet.executors import WORKER_ENV, ExecutorConfig, make_executor
@@ -113,9 +114,3 @@ def test_a_machine_without_worker_processes_is_told_to_run_locally(monkeypatch):
     executor = make_executor(ExecutorConfig(name="processes", workers=2))
     with pytest.raises(ConfigError, match=r"worker processes cannot start here .*rerun with --executor local"):
         list(executor.map(_fails_on_two, [(0,)]))
-
-
-def test_tiny_reproduce_grid_in_worker_processes_equals_local(tmp_path):
-    # the CLI's default executor: worker processes of this machine (their XLA flags are the tests' own, conftest)
-    grid_equals_local(tmp_path, ("ours", "blr"),
-                       {"processes": make_executor(ExecutorConfig(name="processes", workers=2))})

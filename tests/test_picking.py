@@ -85,6 +85,21 @@ def test_a_longer_gripper_is_a_new_robot():
     np.testing.assert_allclose(picking_robot(0.02).fk(q2[:, -1]), grasps, atol=1e-3)
 
 
+def test_padding_a_small_ik_batch_changes_no_rows_bits():
+    """pose_ik pads a call of n <= 256 targets to a power of two rows (fewer programs to compile): every row is
+    the one the solver gives for the unpadded batch, bit for bit."""
+    from armfleet.picking.ik import PoseIKConfig, _pose_batch, pose_ik
+    from armfleet.robots.ik import stack_params
+
+    robot = picking_robot(0.01)
+    targets = np.array([s.grasp_point for s in sample_scenes(jax.random.PRNGKey(5), 5)]) + [0, 0, 0.04]
+    q0 = robot.home + np.random.default_rng(0).uniform(-0.1, 0.1, (5, 7))
+    params = jax.tree_util.tree_map(lambda a: a[0], stack_params([robot]))
+    limits = [np.float32(getattr(robot, f)) for f in ("home", "lower", "upper")]
+    unpadded = _pose_batch(params, np.float32(targets), np.float32(q0), *limits, PoseIKConfig())[0]
+    np.testing.assert_array_equal(pose_ik(robot, targets, q0)[0], np.asarray(unpadded, np.float64))
+
+
 def test_scripted_grasps_from_true_poses_succeed():
     """The simulator's ceiling: the true robot's own motion to the true grasp point picks the target in >= 99% of
     the scenes (the issue's bar), over 4 grippers x 25 scenes, so failures of a policy measure the policy."""

@@ -1,6 +1,9 @@
-"""`armfleet reproduce` end to end on a tiny preset, and resuming an interrupted run."""
+"""`armfleet reproduce` end to end on a tiny preset, resuming an interrupted run, and its grid units' results
+the same in worker processes (the CLI's default executor) as in this process."""
 
+import dataclasses
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -16,6 +19,8 @@ ARMFLEET = str(Path(sys.executable).with_name("armfleet"))
 # the whole protocol at toy size: these tests check the pipeline's structure, resumption and files, not accuracy
 TINY = ["--preset", "quick", "--per-platform", "22", "--targets", "24", "--epochs", "2", "--vae-steps", "200",
         "--em-iterations", "10", "--oracle-steps", "100"]
+TINY_OPTIONS = {"preset": "quick", "per_platform": 22, "targets": 24, "epochs": 2, "vae_steps": 200,
+                "em_iterations": 10, "oracle_steps": 100}  # TINY as the CLI's dataclass reads it
 
 
 def test_mean_ci95():
@@ -46,9 +51,9 @@ def test_scenarios_never_train_on_test_robots():
         assert sum(robots[i].platform == excluded for i in s.train) == 10
 
 
-def test_tiny_preset_end_to_end_after_an_interruption(tmp_path):
-    # one tiny run serves both checks (the pipeline's outputs, and resuming without redoing units): it is killed
-    # as soon as its first unit is written, then rerun to the end
+def test_tiny_preset_end_to_end_after_an_interruption_and_its_units_equal_in_this_process(tmp_path):
+    # one tiny run serves three checks (the pipeline's outputs, resuming without redoing units, and the grid's
+    # units the same wherever they run): it is killed as soon as its first unit is written, then rerun to the end
     out = tmp_path / "run"
     args = [ARMFLEET, "reproduce", "--out", str(out), *TINY, "--ablation", "ours-paper"]
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -100,3 +105,38 @@ def test_tiny_preset_end_to_end_after_an_interruption(tmp_path):
     assert "## Calibration of the uncertainty" in report and "smoke run" in report
     assert "run: " not in run.stdout  # progress goes to stderr, results to stdout
     assert "mean reaching error" in run.stdout
+    _grid_in_this_process_equals_worker_processes(out, tmp_path / "local")
+
+
+def _grid_in_this_process_equals_worker_processes(out: Path, local: Path):
+    """Scenario (b) again, in this process, with ours and blr and 2 training seeds, on a copy of the CLI run's
+    data, VAE and sub-policy (the CLI ran its grid in worker processes, its default executor): every unit the two
+    share gives the same results, bit for bit, and blr's units reuse ours' training."""
+    from armfleet.cli.reproduce import Reproduce
+    from armfleet.eval.reproduce import reproduce
+
+    local.mkdir()
+    for name in ("data", "vae", "policy"):
+        shutil.copytree(out / name, local / name)
+    marker = json.loads((out / "armfleet-output.json").read_text())
+    (local / "armfleet-output.json").write_text(json.dumps({**marker, "complete": False}))
+    cli = Reproduce(out=out, **TINY_OPTIONS).config()
+    cfg = dataclasses.replace(cli, methods=("ours", "blr"), scenarios=("b",), seeds=2, ablation=())
+    logs = []
+    results = reproduce(local, cfg, preset="quick", log=logs.append)
+    assert "dataset: done, skipped" in logs  # the copied stages were taken, not redone
+    assert not [m for m in logs if m.startswith(("training the reference VAE", "training the sub-policy"))]
+    # blr's meta-training is ours' (Method.trained_as): its units run after ours' and reuse their training
+    assert [m for m in logs if "trained as ours" in m] == [f"b/blr/seed-{k}: trained as ours (its checkpoint), "
+                                                            "calibrating" for k in (0, 1)]
+    for unit in ("b/ours/seed-0", "baselines", "calibrated_ik"):
+        mine, theirs = (json.loads((d / "units" / unit / "eval.json").read_text()) for d in (local, out))
+        assert mine == theirs, unit
+    cli_b = json.loads((out / "results.json").read_text())["scenarios"]["b"]["methods"]
+    for method in ("no_adapt", "oracle", "calibrated_ik"):
+        assert results["scenarios"]["b"]["methods"][method] == cli_b[method], method
+    # blr's policy is its posterior mean (one per robot and seed); its 20 posterior draws give its region
+    blr = json.loads((local / "units" / "b" / "blr" / "seed-0" / "eval.json").read_text())["per_robot"]
+    assert all(len(r["per_policy_cm"]) == 1 and 0 <= r["coverage90"] <= 1 for r in blr.values())
+    assert (local / "models" / "b-blr" / "config.json").exists()
+    assert len(results["scenarios"]["b"]["methods"]["ours"]["seeds"]["mean_cm"]) == 2

@@ -70,6 +70,18 @@ def _pose_one(params: KinParams, target, q0, home, lower, upper, cfg: PoseIKConf
     return q, jnp.linalg.norm(target - fr.points[-1]), jnp.arccos(jnp.clip(-fr.tip_rot[2, 2], -1.0, 1.0))
 
 
+#: a call of N <= PAD_UP_TO targets is padded to a power of two rows (at least 8), repeating its last row: a tiny
+#: picking run compiled 8 batch sizes, 3.5 s each on 2 cores. A padded row changes no other row's bits at these
+#: sizes (the rows are independent; test_picking checks it); larger batches keep their own size, as before (at
+#: 590 rows and more, measured, XLA's batched code rounds differently from a smaller batch's)
+PAD_UP_TO = 256
+
+
+def _rows(n: int) -> int:
+    """The compiled batch size of a call of n targets."""
+    return max(8, 1 << (n - 1).bit_length()) if n <= PAD_UP_TO else n
+
+
 @partial(jax.jit, static_argnames="cfg")
 def _pose_batch(params, targets, q0, home, lower, upper, cfg):
     return jax.vmap(_pose_one, in_axes=(None, 0, 0, None, None, None, None))(params, targets, q0, home, lower,
@@ -84,9 +96,10 @@ def pose_ik(robot, targets, q0=None, *, cfg: PoseIKConfig = PoseIKConfig()):
     targets = np.asarray(targets, dtype=np.float64).reshape(-1, 3)
     q0 = np.broadcast_to(robot.home if q0 is None else np.asarray(q0, np.float64), targets.shape[:1] + (7,))
     params = jax.tree_util.tree_map(lambda a: jnp.asarray(a[0]), stack_params([robot]))
-    q, _, _ = _pose_batch(params, jnp.asarray(targets, jnp.float32), jnp.asarray(q0, jnp.float32),
-                          *(jnp.asarray(getattr(robot, f), jnp.float32) for f in ("home", "lower", "upper")), cfg)
-    q = np.asarray(q, np.float64)
+    limits = [jnp.asarray(getattr(robot, f), jnp.float32) for f in ("home", "lower", "upper")]
+    n = len(targets)
+    t, s = (np.concatenate([a, np.repeat(a[-1:], _rows(n) - n, axis=0)]).astype(np.float32) for a in (targets, q0))
+    q = np.asarray(_pose_batch(params, t, s, *limits, cfg)[0][:n], np.float64)
     fr = chain_frames(robot.kin_params(), q)
     return q, np.linalg.norm(fr.points[:, -1] - targets, axis=-1), np.arccos(np.clip(-fr.tip_rot[:, 2, 2], -1, 1))
 
