@@ -1,5 +1,7 @@
 """The learning stack: gradients against finite differences, adaptation on a tiny fleet, EM, checkpoints."""
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -50,11 +52,12 @@ def test_meta_gradient_is_second_order_and_matches_finite_differences(x64):
     params = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), init(jax.random.PRNGKey(6), exact))
     params["inner_lr"] = jnp.asarray(0.5, jnp.float64)
 
+    @partial(jax.jit, static_argnums=1)  # jitted: the same maths, one program instead of op-by-op dispatch
     def loss(p, cfg):
         return task_loss(p, support, query, weight, key, cfg, 5e-3)
 
-    grad = jax.grad(loss)(params, exact)
-    grad_first = jax.grad(loss)(params, first)
+    grad = jax.jit(jax.grad(loss), static_argnums=1)(params, exact)
+    grad_first = jax.jit(jax.grad(loss), static_argnums=1)(params, first)
     direction = jax.tree_util.tree_map(lambda a: jax.random.normal(jax.random.PRNGKey(7), a.shape, a.dtype), params)
     dot = lambda a, b: sum(jnp.vdot(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))  # noqa: E731
     h = 1e-8  # small enough not to cross a ReLU kink of the 480 hidden units (1e-6 does, by 0.5%)
@@ -204,11 +207,12 @@ def test_blr_posterior_is_ridge_regression_toward_the_prior(x64):
     np.testing.assert_allclose(gram, lhs.T @ lhs, rtol=1e-12)
     np.testing.assert_array_equal(theta[:56], phi[:56])  # the first layer is the generated one
 
+    @jax.jit  # the same maths, one program instead of op-by-op dispatch
     def loss(p):
         return trajectory_loss(blr_posterior(p["phi"], support, p["ratio"])[0], support.alpha, support.tau * 0.5)
 
     p = {"phi": phi, "ratio": log_ratio}
-    grad = jax.grad(loss)(p)
+    grad = jax.jit(jax.grad(loss))(p)
     for i in range(3):
         v = jax.tree_util.tree_map(lambda a: jax.random.normal(jax.random.PRNGKey(20 + i), a.shape, a.dtype), p)
         step = 1e-7
@@ -276,9 +280,13 @@ def test_blr_noise_scale_is_the_prior_residuals_quadratic_form_and_about_one_und
         r = tau - prior_mean
         return np.sum(np.einsum("kj,kl,lj->j", r, np.linalg.inv(c), r) / np.exp(np.asarray(log_noise))) / (98 * 5)
 
+    @jax.jit  # the same maths, one program for the 401 evaluations below
+    def _kappa(tau):
+        s = Support(support.alpha, tau)
+        return blr_noise_scale(blr_posterior(phi, s, log_ratio)[0], s, log_ratio, log_noise)
+
     def kappa(tau):
-        s = Support(support.alpha, jnp.asarray(tau))
-        return float(blr_noise_scale(blr_posterior(phi, s, log_ratio)[0], s, log_ratio, log_noise))
+        return float(_kappa(jnp.asarray(tau)))
 
     np.testing.assert_allclose(kappa(np.asarray(support.tau)), direct(np.asarray(support.tau)), rtol=1e-9)
     rng = np.random.default_rng(0)

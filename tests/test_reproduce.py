@@ -17,10 +17,11 @@ from armfleet.robots import make_fleet
 
 ARMFLEET = str(Path(sys.executable).with_name("armfleet"))
 # the whole protocol at toy size: these tests check the pipeline's structure, resumption and files, not accuracy
+# (one novel robot per platform: 4 test robots in every scenario)
 TINY = ["--preset", "quick", "--per-platform", "22", "--targets", "24", "--epochs", "2", "--vae-steps", "200",
-        "--em-iterations", "10", "--oracle-steps", "100"]
+        "--em-iterations", "10", "--oracle-steps", "100", "--n-test", "1"]
 TINY_OPTIONS = {"preset": "quick", "per_platform": 22, "targets": 24, "epochs": 2, "vae_steps": 200,
-                "em_iterations": 10, "oracle_steps": 100}  # TINY as the CLI's dataclass reads it
+                "em_iterations": 10, "oracle_steps": 100, "n_test": 1}  # TINY as the CLI's dataclass reads it
 
 
 def test_mean_ci95():
@@ -79,10 +80,9 @@ def test_tiny_preset_end_to_end_after_an_interruption_and_its_units_equal_in_thi
         # the engineer's reference needs no learning: 8 link scales fitted to 5 exact end positions give the
         # kinematics to well under a millimetre in the workspace (test_robots), so IK on them reaches within 5 mm
         assert result["methods"]["calibrated_ik"]["mean_cm"] < 0.5
-        n_robots = 8 if scenario in ("a", "b", "c", "d10", "d20") else None
         for method, res in result["methods"].items():
             assert np.isfinite(res["mean_cm"]) and res["mean_cm"] > 0
-            assert len(res["per_robot"]) == n_robots
+            assert len(res["per_robot"]) == 4  # one per platform
             units = out / "units" / scenario / method / "seed-0" / "eval.json"
             for label, robot in res["per_robot"].items():
                 assert label[0] in "YKFB" and label[1:].isdigit()
