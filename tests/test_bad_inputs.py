@@ -124,6 +124,17 @@ CASES = {
                                            "--goals", t / "g.json", "--out", t / "t.npz"][1:], "expected a list"),
     "act goals missing file": (lambda t, fx: ["act", "--policy", fx.adapted, "--goals", t / "nope.csv", "--out",
                                               t / "t.npz"], "does not exist"),
+    "act policy a plain directory": (lambda t, fx: [(t / "mine").mkdir(), "act", "--policy", t / "mine", "--goals",
+                                                    "0.45,0,0.25", "--out", t / "t.npz"][1:],
+                                     "holds no armfleet adapted policy (no config.json in it): pass the --out "
+                                     "directory of `armfleet adapt`"),
+    "act policy a meta-model": (lambda t, fx: ["act", "--policy", fx.model, "--goals", "0.45,0,0.25", "--out",
+                                               t / "t.npz"],
+                                "holds a 'meta' checkpoint, expected 'adapted': pass the --out directory of `armfleet "
+                                "adapt`"),
+    "adapt model a plain directory": (lambda t, fx: [(t / "mine").mkdir(), "adapt", "--model", t / "mine", "--robot",
+                                                     fx.robot, "--demos", fx.demos, "--out", t / "a"][1:],
+                                      "holds no armfleet meta-model"),
     "act out is an existing file": (lambda t, fx: [(t / "t.npz").write_bytes(b"mine"), "act", "--policy", fx.adapted,
                                                    "--goals", "0.45,0,0.25", "--out", t / "t.npz"][1:],
                                     "pass --overwrite"),

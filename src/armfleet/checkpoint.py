@@ -68,7 +68,19 @@ def read_config(directory: str | Path, *, kind: str) -> dict:
     return _read_meta(Path(directory), kind)["config"]
 
 
+#: what a checkpoint of each user-facing kind is and which command writes it: the error for a directory without one
+KIND_SOURCES = {
+    "vae": ("reference VAE", "the --out directory of `armfleet train-vae`"),
+    "policy": ("sub-policy", "the --out directory of `armfleet train-policy`"),
+    "meta": ("meta-model", "the --out directory of `armfleet meta-train`, or a shipped model (`armfleet models`)"),
+    "adapted": ("adapted policy", "the --out directory of `armfleet adapt`"),
+}
+
+
 def _read_meta(directory: Path, kind: str) -> dict:
+    if directory.is_dir() and not (directory / "config.json").exists() and kind in KIND_SOURCES:
+        what, fix = KIND_SOURCES[kind]
+        raise FileFormatError(f"{str(directory)!r} holds no armfleet {what} (no config.json in it): pass {fix}")
     meta = read_json(directory / "config.json", what="checkpoint config")
     if meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
         raise FileFormatError(
@@ -76,7 +88,8 @@ def _read_meta(directory: Path, kind: str) -> dict:
             f"{FORMAT!r} version {FORMAT_VERSION}: retrain it with this armfleet"
         )
     if meta.get("kind") != kind:
-        raise FileFormatError(f"{str(directory)!r} holds a {meta.get('kind')!r} checkpoint, expected {kind!r}")
+        fix = f": pass {KIND_SOURCES[kind][1]}" if kind in KIND_SOURCES else ""
+        raise FileFormatError(f"{str(directory)!r} holds a {meta.get('kind')!r} checkpoint, expected {kind!r}{fix}")
     if not isinstance(meta.get("config"), dict):
         raise FileFormatError(f"checkpoint {str(directory)!r} has no config object in config.json: retrain it")
     return meta
