@@ -173,6 +173,13 @@ CASES = {
     "robot joint_names number": (lambda t, fx: [(t / "r.json").write_text(robot_json(joint_names=5)), "adapt",
                                                 "--model", fx.model, "--robot", t / "r.json", "--demos", fx.demos,
                                                 "--out", t / "out"][1:], "joint_names"),
+    "robot a URDF": (lambda t, fx: [(t / "p.urdf").write_text(panda_urdf()), "adapt", "--model", fx.model,
+                                    "--robot", t / "p.urdf", "--demos", fx.demos, "--out", t / "out"][1:],
+                     "is a URDF, not a robot description: import it first with `armfleet robots import"),
+    "robot json of something else": (lambda t, fx: [(t / "r.json").write_text('{"name": "x"}'), "adapt", "--model",
+                                                    fx.model, "--robot", t / "r.json", "--demos", fx.demos, "--out",
+                                                    t / "out"][1:],
+                                     "is not an armfleet robot file (no format_version)"),
     # ---- URDFs
     "urdf lower abc": (lambda t, fx: [(t / "p.urdf").write_text(panda_urdf(**{'lower="': 'lower="abc'})), "robots",
                                       "import", t / "p.urdf", "--base-link", "base", "--tip-link", "l7", "--out",

@@ -122,6 +122,9 @@ class Robot:
 
     @classmethod
     def from_dict(cls, data: dict, *, source: str = "robot description") -> Robot:
+        if "format_version" not in data:
+            raise FileFormatError(f"{source} is not an armfleet robot file (no format_version): write one with "
+                                  "`armfleet robots import URDF --base-link L --tip-link L --out robot.json`")
         if data.get("format_version") != FORMAT_VERSION:
             raise FileFormatError(
                 f"{source} has format_version {data.get('format_version')!r}, expected {FORMAT_VERSION}: "
@@ -143,6 +146,9 @@ class Robot:
     @classmethod
     def load(cls, path: str | Path) -> Robot:
         """Read a robot written by :meth:`save`."""
+        if Path(path).suffix.lower() in (".urdf", ".xacro") and Path(path).is_file():
+            raise FileFormatError(f"robot file {str(path)!r} is a URDF, not a robot description: import it first "
+                                  "with `armfleet robots import URDF --base-link L --tip-link L --out robot.json`")
         return cls.from_dict(read_json(path, what="robot file"), source=f"robot file {str(path)!r}")
 
     def to_urdf(self, path: str | Path, *, overwrite: bool = False) -> None:
