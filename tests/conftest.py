@@ -104,6 +104,19 @@ def panda_adapted(tmp_path_factory, trained_model):
     return d
 
 
+def assert_blr_reuses_ours(run: Path, logs: list | None = None, seeds: int = 2):
+    """blr's units in scenario (b) of the reproduce run ``run``: with its ``logs``, its meta-training is ours'
+    (Method.trained_as): its units run after ours' and reuse their training; its policy is its posterior mean (one
+    per robot and seed) and its 20 posterior draws give its region."""
+    import json
+
+    if logs is not None:
+        assert [m for m in logs if "trained as ours" in m] == [
+            f"b/blr/seed-{k}: trained as ours (its checkpoint), calibrating" for k in range(seeds)]
+    blr = json.loads((run / "units" / "b" / "blr" / "seed-0" / "eval.json").read_text())["per_robot"]
+    assert all(len(r["per_policy_cm"]) == 1 and 0 <= r["coverage90"] <= 1 for r in blr.values())
+
+
 #: the longest tests (3 to 6 minutes each in the suite on 2 cores), started first: in collection order they came
 #: last and one of them ran alone at the end (measured: the two workers ended 140 s apart)
 LONGEST_FIRST = ("test_reproduce.py::test_tiny_preset_end_to_end_after_an_interruption_and_its_units_equal_in_this_"

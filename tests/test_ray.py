@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import sigkill_when
+from conftest import assert_blr_reuses_ours, sigkill_when
 
 ray = pytest.importorskip("ray")
 
@@ -130,12 +130,10 @@ def grid_equals_local(tmp_path, methods, executors):
         policy=PolicyConfig(iterations=10), train=quick.train.__class__(epochs=2, meta_batch=8, learning_rate=1e-3),
         methods=methods, scenarios=("b",), n_test=2,
         oracle=dataclasses.replace(quick.oracle, steps=100),
-        seeds=2)  # otherwise test_reproduce's TINY, so that the programs compiled here serve it (conftest's cache)
+        seeds=2)  # test_reproduce's TINY sizes, with 2 novel robots per platform and 2 training seeds
     logs = []
     local = reproduce(tmp_path / "local", cfg, preset="quick", log=logs.append)
-    # blr's meta-training is ours' (Method.trained_as): its units run after ours' and reuse their training
-    assert [m for m in logs if "trained as ours" in m] == [f"b/blr/seed-{k}: trained as ours (its checkpoint), "
-                                                            "calibrating" for k in (0, 1)]
+    assert_blr_reuses_ours(tmp_path / "local", logs)
     shutil.copytree(tmp_path / "local", tmp_path / "base")  # same data, VAE and sub-policy: only the grid reruns
     for name in ("units", "models", "results.json", "report.md", "figures"):
         target = tmp_path / "base" / name
@@ -148,9 +146,7 @@ def grid_equals_local(tmp_path, methods, executors):
         for method in (*methods, "no_adapt", "oracle", "calibrated_ik"):
             assert elsewhere["scenarios"]["b"]["methods"][method] == local["scenarios"]["b"]["methods"][method], \
                 (name, method)
-        # blr's policy is its posterior mean (one per robot and seed); its 20 posterior draws give its region
-        blr = json.loads((tmp_path / name / "units" / "b" / "blr" / "seed-0" / "eval.json").read_text())["per_robot"]
-        assert all(len(r["per_policy_cm"]) == 1 and 0 <= r["coverage90"] <= 1 for r in blr.values())
+        assert_blr_reuses_ours(tmp_path / name)
         assert (tmp_path / name / "models" / "b-ours" / "config.json").exists()
     assert len(local["scenarios"]["b"]["methods"]["ours"]["seeds"]["mean_cm"]) == 2
 

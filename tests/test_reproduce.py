@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import sigkill_when
+from conftest import assert_blr_reuses_ours, sigkill_when
 
 from armfleet.eval import mean_ci95, novel_robots, splits
 from armfleet.robots import make_fleet
@@ -126,17 +126,12 @@ def _grid_in_this_process_equals_worker_processes(out: Path, local: Path):
     results = reproduce(local, cfg, preset="quick", log=logs.append)
     assert "dataset: done, skipped" in logs  # the copied stages were taken, not redone
     assert not [m for m in logs if m.startswith(("training the reference VAE", "training the sub-policy"))]
-    # blr's meta-training is ours' (Method.trained_as): its units run after ours' and reuse their training
-    assert [m for m in logs if "trained as ours" in m] == [f"b/blr/seed-{k}: trained as ours (its checkpoint), "
-                                                            "calibrating" for k in (0, 1)]
+    assert_blr_reuses_ours(local, logs)
     for unit in ("b/ours/seed-0", "baselines", "calibrated_ik"):
         mine, theirs = (json.loads((d / "units" / unit / "eval.json").read_text()) for d in (local, out))
         assert mine == theirs, unit
     cli_b = json.loads((out / "results.json").read_text())["scenarios"]["b"]["methods"]
     for method in ("no_adapt", "oracle", "calibrated_ik"):
         assert results["scenarios"]["b"]["methods"][method] == cli_b[method], method
-    # blr's policy is its posterior mean (one per robot and seed); its 20 posterior draws give its region
-    blr = json.loads((local / "units" / "b" / "blr" / "seed-0" / "eval.json").read_text())["per_robot"]
-    assert all(len(r["per_policy_cm"]) == 1 and 0 <= r["coverage90"] <= 1 for r in blr.values())
     assert (local / "models" / "b-blr" / "config.json").exists()
     assert len(results["scenarios"]["b"]["methods"]["ours"]["seeds"]["mean_cm"]) == 2

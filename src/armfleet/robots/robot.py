@@ -15,6 +15,8 @@ from armfleet.robots.transforms import rpy_matrix
 from armfleet.validate import check_joints
 
 FORMAT_VERSION = 1
+#: how a user makes a robot description from a URDF (named in the errors of a file that is not one)
+IMPORT_COMMAND = "`armfleet robots import URDF --base-link L --tip-link L --out robot.json`"
 
 
 def _arr(value, shape, name) -> np.ndarray:
@@ -124,7 +126,7 @@ class Robot:
     def from_dict(cls, data: dict, *, source: str = "robot description") -> Robot:
         if "format_version" not in data:
             raise FileFormatError(f"{source} is not an armfleet robot file (no format_version): write one with "
-                                  "`armfleet robots import URDF --base-link L --tip-link L --out robot.json`")
+                                  f"{IMPORT_COMMAND}")
         if data.get("format_version") != FORMAT_VERSION:
             raise FileFormatError(
                 f"{source} has format_version {data.get('format_version')!r}, expected {FORMAT_VERSION}: "
@@ -148,7 +150,7 @@ class Robot:
         """Read a robot written by :meth:`save`."""
         if Path(path).suffix.lower() in (".urdf", ".xacro") and Path(path).is_file():
             raise FileFormatError(f"robot file {str(path)!r} is a URDF, not a robot description: import it first "
-                                  "with `armfleet robots import URDF --base-link L --tip-link L --out robot.json`")
+                                  f"with {IMPORT_COMMAND}")
         return cls.from_dict(read_json(path, what="robot file"), source=f"robot file {str(path)!r}")
 
     def to_urdf(self, path: str | Path, *, overwrite: bool = False) -> None:
