@@ -295,6 +295,85 @@ def test_blr_noise_scale_is_the_prior_residuals_quadratic_form_and_about_one_und
     assert abs(np.mean([kappa(t) for t in draws]) - 1.0) < 0.05
 
 
+def _nominal64(robot):
+    from armfleet.meta import Nominal
+    from armfleet.models.normalize import scales
+
+    home, half = scales(robot)
+    kin = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), robot.kin_params())
+    return Nominal(kin, jnp.asarray(home), jnp.asarray(half))
+
+
+def test_blr_leave_one_out_is_the_posterior_without_each_demonstration(x64):
+    """blr_loo_miss equals, computed independently, the mean over the 5 demonstrations of the distance between
+    the tool points (the robot's float64 NumPy FK) of the demonstrated last command and of the one predicted by the
+    posterior of the other 4; blr_loo_noise_scale equals its own formula from those 4-demonstration posteriors,
+    and for targets drawn from the model (T_j ~ N(H W0_j, sigma_j^2 C)) its mean over 400 draws is 1 (each left-out
+    residual then has exactly the predictive variance; tolerance 0.05, the standard error is about 0.005)."""
+    from armfleet.meta import blr_loo_miss, blr_loo_noise_scale, blr_posterior
+    from armfleet.models.decoder import unflatten
+    from armfleet.models.normalize import denormalize
+    from armfleet.robots.platforms import load
+
+    robot = load("panda")
+    support = _support(jax.random.PRNGKey(11))._replace(nominal=_nominal64(robot))
+    phi = init_decoder(jax.random.PRNGKey(12)).astype(jnp.float64)
+    log_ratio, log_noise = jnp.asarray(0.3), jnp.linspace(-3.0, -1.0, 98)
+    alpha, tau = np.asarray(support.alpha), np.asarray(support.tau)
+    w1, b1, w2, b2 = (np.asarray(a) for a in unflatten(phi))
+    feats = lambda a: np.concatenate([np.maximum(a @ w1 + b1, 0), np.ones((len(a), 1))], axis=1)  # noqa: E731
+    misses, z2 = [], []
+    for i in range(5):
+        keep = np.arange(5) != i
+        theta, gram = blr_posterior(phi, Support(jnp.asarray(alpha[keep]), jnp.asarray(tau[keep])), log_ratio)
+        pred = np.asarray(decode(theta, jnp.asarray(alpha[i])))
+        q_pred, q_demo = denormalize(robot, pred[None])[0, -1], denormalize(robot, tau[i][None])[0, -1]
+        misses.append(np.linalg.norm(robot.fk(q_pred) - robot.fk(q_demo)))
+        h = feats(alpha[i][None])[0]
+        lev = h @ np.linalg.solve(np.asarray(gram), h)
+        z2.append(np.mean((pred - tau[i]) ** 2 / (np.exp(np.asarray(log_noise)) * (1 + lev))))
+    assert float(blr_loo_miss(phi, support, log_ratio)) == pytest.approx(np.mean(misses), rel=1e-9)
+    assert float(blr_loo_noise_scale(phi, support, log_ratio, log_noise)) == pytest.approx(np.mean(z2), rel=1e-9)
+
+    h = feats(alpha)
+    c = np.eye(5) + h @ h.T / np.exp(0.3)
+    prior_mean = h @ np.concatenate([w2, b2[None]])
+    chol = np.linalg.cholesky(c)
+    kappa = jax.jit(lambda t: blr_loo_noise_scale(phi, Support(support.alpha, t), log_ratio, log_noise))
+    rng = np.random.default_rng(0)
+    draws = [prior_mean + chol @ rng.normal(size=(5, 98)) * np.exp(0.5 * np.asarray(log_noise)) for _ in range(400)]
+    assert abs(np.mean([float(kappa(jnp.asarray(t))) for t in draws]) - 1.0) < 0.05
+
+
+def test_blr_task_ratio_searches_down_from_the_calibrated_one(x64):
+    """Without the robot's description the calibrated ratio is used; with it, the ratio is the grid value (from
+    the calibrated one down, floored) of least leave-one-out miss: where the demonstrations are the prior
+    decoder's own, every ratio leaves the decoder as it is; where they come from a decoder whose last layer is
+    perturbed (the prior is near the truth but off), a ratio below the calibrated one."""
+    from armfleet.meta import blr_loo_miss, blr_posterior, blr_task_ratio
+    from armfleet.meta.methods import RATIO_FLOOR, RATIO_STEP, RATIO_STEPS
+    from armfleet.robots.platforms import load
+
+    phi = init_decoder(jax.random.PRNGKey(12)).astype(jnp.float64)
+    alpha = jax.random.normal(jax.random.PRNGKey(3), (5, 6), jnp.float64)
+    nominal = _nominal64(load("panda"))
+    params = {"log_ratio": jnp.asarray(0.3)}
+    own = Support(alpha, decode(phi, alpha))
+    assert float(blr_task_ratio(params, phi, own)) == 0.3
+    # the prior decoder's own demonstrations: whatever ratio is chosen, the posterior mean is the prior decoder
+    chosen = blr_task_ratio(params, phi, own._replace(nominal=nominal))
+    assert RATIO_FLOOR <= float(chosen) <= 0.3
+    np.testing.assert_allclose(blr_posterior(phi, own, chosen)[0], phi, atol=1e-9)
+    other = phi.at[56:].add(0.3 * jax.random.normal(jax.random.PRNGKey(14), (N_PARAMS - 56,), jnp.float64))
+    wrong = Support(alpha, decode(other, alpha), nominal)
+    strong = {"log_ratio": jnp.asarray(4.0)}  # a prior 55 times the noise precision, centred on the wrong decoder
+    chosen = float(blr_task_ratio(strong, phi, wrong))
+    grid = np.maximum(4.0 - RATIO_STEP * np.arange(RATIO_STEPS), RATIO_FLOOR)
+    misses = [float(blr_loo_miss(phi, wrong, jnp.asarray(g))) for g in grid]
+    assert chosen == pytest.approx(grid[int(np.argmin(misses))]) and RATIO_FLOOR <= chosen < 4.0
+    assert min(misses) < misses[0]  # the calibrated ratio would miss by more
+
+
 def test_end_loss_is_the_squared_task_space_miss_and_its_meta_gradient_matches_fd(x64):
     """The task-space term equals ||FK(last command) - end||^2 / END_SCALE^2 computed independently (the robot's
     float64 NumPy FK), and the outer loss with it has a meta-gradient matching finite differences."""

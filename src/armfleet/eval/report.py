@@ -145,7 +145,9 @@ def _protocol(cfg: dict) -> str:
         parts.append(f"the meta-training loss of every method adds a task-space term (weight {train['end_weight']:g}): "
                      "the squared miss of each query trajectory's end position through the training robot's forward "
                      "kinematics, in units of 1 cm; adaptation to a novel robot still uses only its 5 "
-                     "demonstrations (`ours-paper` in the ablation is the paper's loss alone)")
+                     "demonstrations (blr, beyond the paper, also the platform's nominal description, as calibrated "
+                     "IK does, to choose its prior's strength; `ours-paper` in the ablation is the paper's loss "
+                     "alone)")
     if cfg.get("labels") == "policy":
         parts.append("the meta-learners' trajectories are labelled with alpha' = pi(end position), the latents "
                      "the decoders are driven by at run time, instead of the encoder's (Sec. IV-D; "
@@ -251,7 +253,9 @@ def write_report(out: Path, results: dict, raw: dict) -> None:
            "training seeds is the 'per seed' column where there are several (`--seeds N`). MAML, "
            "no-adaptation, the oracle and calibrated IK give one solution (no interval); so does blr (beyond the "
            "paper: ours followed by the exact Bayesian posterior of the decoder's last layer given the 5 "
-           "demonstrations, its prior-to-noise ratio and noise scales fitted on the training robots), whose policy "
+           "demonstrations, its prior-to-noise ratio and noise scales fitted on the training robots, the ratio then "
+           "lowered for each novel robot where its demonstrations, left out one at a time, are reached better "
+           "through the platform's nominal description), whose policy "
            "is the posterior mean (its interval: over the training seeds) and whose 20 posterior draws give its "
            "predictive region (the calibration section). The lowest mean of the meta-learners is in bold.", "",
            "No adaptation drives every robot with the reference robot's own decoder (the nominal YuMi's), so it is "

@@ -41,9 +41,9 @@ from armfleet.eval.metrics import coverage90, mean_ci95
 from armfleet.eval.scenarios import SCENARIOS, labels, splits, stack_train_ids
 from armfleet.provenance import code_commit
 from armfleet.io import atomic_write_text, is_resumable, output_lock, read_json, start_resumable
-from armfleet.meta import (METHODS, PAPER_METHODS, REGISTRY, EndTarget, MethodConfig, OracleConfig, Resume, Support,
-                           TrainConfig, adapt_policies, decode_many, encode_task, init, meta_train_runs, predict_many,
-                           task_data, train_oracle)
+from armfleet.meta import (METHODS, PAPER_METHODS, REGISTRY, EndTarget, MethodConfig, Nominal, OracleConfig, Resume,
+                           Support, TrainConfig, adapt_policies, decode_many, encode_task, init, meta_train_runs,
+                           predict_many, task_data, train_oracle)
 from armfleet.models import VAEConfig, train_vae
 from armfleet.policy import PolicyConfig
 from armfleet.policy.adapted import save_model
@@ -293,10 +293,16 @@ class Run:
         return np.asarray(jax.random.choice(k, valid, (self.cfg.shots,), replace=False))
 
     def support(self, r: int, seed: int = 0, labels: str | None = None) -> Support:
-        """The 5 demonstrations of test robot r (:meth:`support_indices`) as the meta-learners take them."""
+        """The 5 demonstrations of test robot r (:meth:`support_indices`) as the meta-learners take them, with the
+        robot's description as its user would have it: its platform's nominal one (never its true link lengths)
+        with its own joint limits, as calibrated IK uses it."""
         pick = self.support_indices(r, seed)
         data = self.data_by_labels[labels or self.cfg.labels]
-        return Support(jnp.asarray(data.alpha[r, pick], jnp.float32), jnp.asarray(data.tau[r, pick], jnp.float32))
+        robot = self.ds.robots[r]
+        nominal = Nominal.of(dataclasses.replace(load(robot.platform), lower=robot.lower, upper=robot.upper,
+                                                 home=robot.home))
+        return Support(jnp.asarray(data.alpha[r, pick], jnp.float32), jnp.asarray(data.tau[r, pick], jnp.float32),
+                       nominal)
 
     def protocol(self, method: str):
         """(MethodConfig, TrainConfig, labels) of a grid method: a registry method under the run's protocol, or

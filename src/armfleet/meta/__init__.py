@@ -2,14 +2,16 @@
 
 from armfleet.meta.baselines import OracleConfig, best_sample, train_oracle
 from armfleet.meta.latents import consistent_latents, task_data
-from armfleet.meta.methods import (METHODS, PAPER_METHODS, REGISTRY, Method, MethodConfig, Support, blr_posterior,
-                                   blr_noise_scale, blr_predictive_nll, blr_sample, EndTarget, end_loss,
+from armfleet.meta.methods import (METHODS, PAPER_METHODS, REGISTRY, Method, MethodConfig, Nominal, Support,
+                                   blr_loo_miss, blr_loo_noise_scale, blr_posterior, blr_task_ratio, blr_noise_scale,
+                                   blr_predictive_nll, blr_sample, EndTarget, end_loss,
                                    decode_many, adapt, adapt_policies, adapt_samples, encode_task, init,
                                    inner_step, predict, predict_many, support_loss, task_loss)
 from armfleet.meta.train import (CalibrationConfig, Resume, TaskData, TrainConfig, calibrate_runs, make_step,
                                  meta_train, meta_train_runs, query_size, sample_tasks, train_step_runs)
 
-__all__ = ["CalibrationConfig", "calibrate_runs", "EndTarget", "end_loss", "OracleConfig", "blr_noise_scale",
+__all__ = ["CalibrationConfig", "calibrate_runs", "EndTarget", "end_loss", "OracleConfig", "blr_loo_miss",
+           "blr_loo_noise_scale", "blr_noise_scale", "blr_task_ratio", "Nominal",
            "blr_predictive_nll",
            "blr_sample", "METHODS", "PAPER_METHODS", "REGISTRY", "adapt", "adapt_policies", "adapt_samples",
            "best_sample", "blr_posterior",

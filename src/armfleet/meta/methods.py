@@ -16,7 +16,10 @@ log-likelihood of the 938-parameter decoder, up to a constant).
   ours (the same loss, keys and bits: ``train_adapt`` is ours' adapt); then, everything else fixed, its
   prior-to-noise ratio and noise scales are fitted on the training robots (``Method.calibrated``): the ratio by
   L(posterior mean, query) (+ the task-space term), the noise scales by the predictive negative log-likelihood
-  of the query (:func:`blr_predictive_nll`). Its policy is the posterior mean (``Method.point``); its 20 draws
+  of the query (:func:`blr_predictive_nll`). Adapting to a new robot whose description the support set carries
+  (``Support.nominal``), the ratio is lowered from the calibrated one where the demonstrations, left out one at
+  a time, are reached better (:func:`blr_task_ratio`), and the draws' noise scale is the left-out residuals'
+  (:func:`blr_loo_noise_scale`). Its policy is the posterior mean (``Method.point``); its 20 draws
   from the posterior give the predictive region. Measured (scenario b, 2-3 training seeds; the README's
   reaching section): meta-training through the posterior instead, the prior at the generated weights (this method's
   first form) or at the stepped ones, gave 3.8-4.3 cm where ours gave 1.2.
@@ -77,11 +80,32 @@ class MethodConfig:
                 raise ConfigError(f"{name} must list positive layer sizes, got {sizes}")
 
 
+class Nominal(NamedTuple):
+    """A robot's description as its user has it (the platform's nominal URDF, never the true link lengths):
+    its kinematics ``kin`` (KinParams, float32) and the normalisation ``home``/``half`` (7,) of its trajectories
+    (:mod:`armfleet.models.normalize`). blr chooses its prior-to-noise ratio with it (:func:`blr_task_ratio`)."""
+
+    kin: object
+    home: jax.Array
+    half: jax.Array
+
+    @classmethod
+    def of(cls, robot) -> Nominal:
+        """The nominal description of ``robot`` (a :class:`armfleet.robots.robot.Robot`)."""
+        from armfleet.models.normalize import scales
+
+        home, half = scales(robot)
+        kin = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), robot.kin_params())
+        return cls(kin, jnp.asarray(home, jnp.float32), jnp.asarray(half, jnp.float32))
+
+
 class Support(NamedTuple):
-    """alpha (K, 6), tau (K, 98): K demonstrations of one robot."""
+    """alpha (K, 6), tau (K, 98): K demonstrations of one robot; ``nominal``: the robot's description where
+    the adaptation has one (a new robot, :class:`Nominal`; None for the training robots' tasks)."""
 
     alpha: jax.Array
     tau: jax.Array
+    nominal: Nominal | None = None
 
 
 class EndTarget(NamedTuple):
@@ -236,16 +260,19 @@ def _features(w1, b1, alpha):
     return jnp.concatenate([h, jnp.ones(h.shape[:-1] + (1,), h.dtype)], axis=-1)
 
 
-def blr_gram(w1, b1, support: Support, log_ratio):
+def blr_gram(w1, b1, support: Support, log_ratio, weights=None):
     """G = rho I + H^T H (9, 9) of :func:`blr_posterior`: H the support set's last-layer inputs under the first
-    layer (w1, b1), rho = exp(log_ratio). Returns (G, H)."""
+    layer (w1, b1), rho = exp(log_ratio); ``weights`` (K, 1) of 0 or 1 leave demonstrations out (their rows of H
+    zeroed). Returns (G, H)."""
     from armfleet.models.decoder import HIDDEN
 
     h = _features(w1, b1, support.alpha)  # (K, 9)
+    if weights is not None:
+        h = h * weights
     return jnp.exp(log_ratio) * jnp.eye(HIDDEN + 1) + h.T @ h, h
 
 
-def blr_posterior(phi, support: Support, log_ratio):
+def blr_posterior(phi, support: Support, log_ratio, weights=None):
     """The exact Gaussian posterior of the decoder's last layer given the support set (method ``blr``).
 
     The decoder is tau = [h(alpha), 1] W, h(alpha) = relu(alpha W1 + b1) (8 features), W = [W2; b2] (9 x 98):
@@ -265,7 +292,7 @@ def blr_posterior(phi, support: Support, log_ratio):
     from armfleet.models.decoder import unflatten
 
     w1, b1, w2, b2 = unflatten(phi)
-    g, h = blr_gram(w1, b1, support, log_ratio)
+    g, h = blr_gram(w1, b1, support, log_ratio, weights)
     w0 = jnp.concatenate([w2, b2[None]], axis=0)  # (9, 98)
     m = spd_solve(g, jnp.exp(log_ratio) * w0 + h.T @ support.tau)
     theta = jnp.concatenate([w1.ravel(), b1, m[:-1].ravel(), m[-1]])
@@ -323,12 +350,89 @@ def blr_noise_scale(theta, support: Support, log_ratio, log_noise):
     return jnp.maximum(jnp.mean(q / jnp.exp(log_noise)) / h.shape[0], 1e-6)
 
 
+#: blr's per-task ratio search (:func:`blr_task_ratio`): RATIO_STEPS log-ratios from the calibrated one down in
+#: steps of RATIO_STEP; none below RATIO_FLOOR (rho = 3e-4: G = rho I + H^T H is then as ill-conditioned as float32
+#: allows, and the posterior mean has converged to the least change of W0 that interpolates the demonstrations)
+RATIO_STEP, RATIO_STEPS, RATIO_FLOOR = 0.5, 25, -8.0
+
+
+def blr_loo_miss(phi, support: Support, log_ratio):
+    """The leave-one-out task-space miss (m) of the posterior mean at ratio exp(log_ratio): for each of the K
+    demonstrations, the posterior of :func:`blr_posterior` given the other K - 1 predicts its last command q'_i,
+    and the miss is the distance between the tool points of q'_i and of the demonstrated q_i through the robot's
+    nominal description (``support.nominal``), mean over i:
+
+        miss = mean_i || FK_nom(q'_i) - FK_nom(q_i) ||.
+
+    Task space, not joint space: a 7-joint arm reaches a point in many postures, and the joint-space version
+    prefers the weakest prior whether or not it reaches better (measured, the README's reaching section). The
+    nominal description is the user's URDF: it maps joint differences to tool-point differences well even where
+    its link lengths are a few percent off, as the difference of two nearby postures under the same model."""
+    from armfleet.robots.kinematics import tool_points
+
+    nom = support.nominal
+    k = support.alpha.shape[0]
+
+    def one(i):
+        w = (jnp.arange(k) != i).astype(support.tau.dtype)[:, None]  # demonstration i left out (weight 0)
+        theta, _ = blr_posterior(phi, support, log_ratio, weights=w)
+        q_pred = decode(theta, support.alpha[i])[-7:] * nom.half + nom.home
+        q_demo = support.tau[i, -7:] * nom.half + nom.home
+        return jnp.linalg.norm(tool_points(nom.kin, q_pred) - tool_points(nom.kin, q_demo))
+
+    return jnp.mean(jax.vmap(one)(jnp.arange(k)))
+
+
+def blr_loo_noise_scale(phi, support: Support, log_ratio, log_noise):
+    """kappa from the demonstrations left out one at a time (beyond :func:`blr_noise_scale`, which trusts the
+    model's prior variance): the mean squared standardised residual of each demonstration under the posterior
+    predictive given the other K - 1,
+
+        kappa = mean_ij (tau_ij - h_i M^(-i)_j)^2 / (sigma_j^2 (1 + h_i G_(-i)^{-1} h_i^T)),
+
+    1 where the predictive spread is right for the robot's own demonstrations, larger where it is too narrow.
+    The scale where blr's ratio was chosen for the task (:func:`blr_task_ratio`): at a weak prior the residual
+    form finds the demonstrations fitted and the region narrow, though the left-out ones say otherwise.
+    Returns a scalar (floored at 1e-6)."""
+    from armfleet.models.decoder import unflatten
+
+    w1, b1, _, _ = unflatten(phi)
+    h = _features(w1, b1, support.alpha)  # (K, 9)
+    k = support.alpha.shape[0]
+
+    def one(i):
+        w = (jnp.arange(k) != i).astype(support.tau.dtype)[:, None]
+        theta, g = blr_posterior(phi, support, log_ratio, weights=w)
+        lev = h[i] @ spd_solve(g, h[i][:, None])[:, 0]
+        r2 = (decode(theta, support.alpha[i]) - support.tau[i]) ** 2
+        return jnp.mean(r2 / (jnp.exp(log_noise) * (1.0 + lev)))
+
+    return jnp.maximum(jnp.mean(jax.vmap(one)(jnp.arange(k))), 1e-6)
+
+
+def blr_task_ratio(params, phi, support: Support):
+    """blr's log prior-to-noise ratio for one task: the calibrated one, or, where the support set carries the
+    robot's nominal description, the value of the grid from the calibrated one downward (RATIO_STEP,
+    RATIO_STEPS, RATIO_FLOOR) with the least leave-one-out miss (:func:`blr_loo_miss`).
+
+    Only downward: the ratio calibrated on the training robots is the strongest prior the meta-training
+    justifies (there the prior, ours' adapted decoder, is at its best); a new robot's demonstrations can only
+    show that it deserves less, as on a platform never seen (scenario c), where the calibrated ratio keeps the
+    posterior near a prior that is centimetres off."""
+    cal = params["log_ratio"]
+    if support.nominal is None:
+        return cal
+    grid = jnp.minimum(cal, jnp.maximum(cal - RATIO_STEP * jnp.arange(RATIO_STEPS, dtype=cal.dtype), RATIO_FLOOR))
+    miss = jax.vmap(lambda g: blr_loo_miss(phi, support, g))(grid)
+    return grid[jnp.argmin(miss)]
+
+
 def _blr_adapt(params, support, key, cfg):
     """The posterior mean given z ~ q(z | support) (the key's first half, as in :func:`_blr_sample`), the prior
-    centred at ours' adapted decoder."""
+    centred at ours' adapted decoder, at the task's ratio (:func:`blr_task_ratio`)."""
     k_z, _ = jax.random.split(key)
     phi, kl = _ours_adapt(params, support, k_z, cfg)
-    theta, _ = blr_posterior(phi, support, params["log_ratio"])
+    theta, _ = blr_posterior(phi, support, blr_task_ratio(params, phi, support))
     return theta, kl
 
 
@@ -336,8 +440,13 @@ def _blr_sample(params, support, key, cfg):
     """A sampled policy: z ~ q(z | support) and ours' step, then the decoder ~ the exact posterior given both."""
     k_z, k_w = jax.random.split(key)
     phi, kl = _ours_adapt(params, support, k_z, cfg)
-    theta, g = blr_posterior(phi, support, params["log_ratio"])
-    return blr_sample(theta, g, _task_log_noise(params, theta, support), k_w), kl
+    log_ratio = blr_task_ratio(params, phi, support)
+    theta, g = blr_posterior(phi, support, log_ratio)
+    if support.nominal is None:
+        log_noise = _task_log_noise(params, theta, support)
+    else:  # a new robot: the ratio and the noise scale both from the demonstrations left out one at a time
+        log_noise = params["log_noise"] + jnp.log(blr_loo_noise_scale(phi, support, log_ratio, params["log_noise"]))
+    return blr_sample(theta, g, log_noise, k_w), kl
 
 
 def _task_log_noise(params, theta, support):
@@ -472,4 +581,5 @@ __all__ = ["EndTarget", "END_SCALE", "end_loss",
            "METHODS", "MethodConfig", "Support", "adapt", "adapt_policies", "adapt_samples", "encode_task", "init",
            "inner_step",
            "predict", "predict_many", "support_loss", "task_loss", "trajectory_loss", "REGISTRY", "Method",
-           "blr_noise_scale", "blr_posterior", "blr_predictive_nll", "blr_sample", "decode_many"]
+           "blr_loo_miss", "blr_loo_noise_scale", "blr_noise_scale", "blr_posterior", "blr_predictive_nll",
+           "blr_sample", "blr_task_ratio", "decode_many", "Nominal"]

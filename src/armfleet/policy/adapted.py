@@ -22,8 +22,8 @@ from armfleet.checkpoint import load_checkpoint, output_kind, read_config, save_
 from armfleet.data.targets import TargetConfig, sample_targets
 from armfleet.errors import FileFormatError
 from armfleet.meta.latents import consistent_latents
-from armfleet.meta.methods import (REGISTRY, MethodConfig, Support, adapt_policies, adapt_samples, encode_task,
-                                   init, predict_many)
+from armfleet.meta.methods import (REGISTRY, MethodConfig, Nominal, Support, adapt_policies, adapt_samples,
+                                   encode_task, init, predict_many)
 from armfleet.models.normalize import denormalize, normalize
 from armfleet.policy.reference import Reference, load_policy, load_vae
 from armfleet.policy.subpolicy import goal_latents, init_policy
@@ -138,10 +138,10 @@ def _is_matrix(value) -> bool:
     return a.ndim == 2 and a.shape[0] > 1 and bool(np.all(np.isfinite(a)))
 
 
-def _five(alpha, tau) -> Support:
+def _five(alpha, tau, nominal: Nominal | None = None) -> Support:
     """The meta-learners' encoder takes exactly 5 demonstrations: the first 5, or all repeated cyclically."""
     idx = np.arange(5) % len(alpha)
-    return Support(jnp.asarray(alpha[idx], jnp.float32), jnp.asarray(tau[idx], jnp.float32))
+    return Support(jnp.asarray(alpha[idx], jnp.float32), jnp.asarray(tau[idx], jnp.float32), nominal)
 
 
 def adapt_robot(model: MetaModel, robot: Robot, joints, ends, *, key: jax.Array, keep: str = "best"):
@@ -158,8 +158,8 @@ def adapt_robot(model: MetaModel, robot: Robot, joints, ends, *, key: jax.Array,
         warnings.warn(f"{len(alpha)} demonstrations: the task encoder takes 5, so "
                       + ("the first 5 are used" if len(alpha) > 5 else "they are repeated to 5"), stacklevel=2)
     tau = normalize(robot, joints)
-    support = _five(alpha, tau)
     robot, description = _calibrated(robot, joints[:, -1], ends)
+    support = _five(alpha, tau, Nominal.of(robot))  # blr chooses its prior strength through the robot model
     n = 1 if REGISTRY[model.method.method].single_solution else SAMPLES
     states, losses, draws = adapt_policies(model.params, support, key, model.method, n)
     losses = np.asarray(losses)
