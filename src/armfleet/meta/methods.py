@@ -367,7 +367,9 @@ def blr_loo_miss(phi, support: Support, log_ratio):
     Task space, not joint space: a 7-joint arm reaches a point in many postures, and the joint-space version
     prefers the weakest prior whether or not it reaches better (measured, the README's reaching section). The
     nominal description is the user's URDF: it maps joint differences to tool-point differences well even where
-    its link lengths are a few percent off, as the difference of two nearby postures under the same model."""
+    its link lengths are a few percent off, as the difference of two nearby postures under the same model. Only
+    the last layer's step leaves demonstration i out: the prior phi, ours' adaptation, saw all K, which favours
+    the prior (a higher ratio)."""
     from armfleet.robots.kinematics import tool_points
 
     nom = support.nominal
