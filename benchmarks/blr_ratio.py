@@ -23,8 +23,8 @@ import numpy as np
 
 from armfleet.eval.reproduce import PRESETS, Run, _load_runs, unit_result_path
 from armfleet.eval.scenarios import splits, stack_train_ids
-from armfleet.meta.methods import (MethodConfig, _features, _ours_adapt, blr_loo_miss, blr_posterior,
-                                   blr_task_ratio, predict_many)
+from armfleet.meta.methods import (MethodConfig, _features, _leave_one_out, _ours_adapt, blr_loo_miss,
+                                   blr_posterior, blr_task_ratio, predict_many)
 from armfleet.models.decoder import decode, unflatten
 from armfleet.robots.ik import robot_id
 
@@ -45,11 +45,9 @@ def _criteria(phi, sup, log_noise):
     task = jax.vmap(lambda g: blr_loo_miss(phi, sup, g))(GRID)
 
     def joint(g):
-        def one(i):
-            w = (jnp.arange(5) != i).astype(jnp.float32)[:, None]
-            theta, _ = blr_posterior(phi, sup, g, weights=w)
-            return jnp.mean((decode(theta, sup.alpha[i]) - sup.tau[i])[-7:] ** 2)
-        return jnp.mean(jax.vmap(one)(jnp.arange(5)))
+        thetas, _ = _leave_one_out(phi, sup, g)
+        pred = jax.vmap(decode)(thetas, sup.alpha)
+        return jnp.mean((pred - sup.tau)[:, -7:] ** 2)
 
     def evidence(g):  # T_j ~ N(H W0_j, kappa sigma_j^2 (I + H H^T / rho)), kappa profiled out
         r = sup.tau - decode(phi, sup.alpha)

@@ -356,6 +356,14 @@ def blr_noise_scale(theta, support: Support, log_ratio, log_noise):
 RATIO_STEP, RATIO_STEPS, RATIO_FLOOR = 0.5, 25, -8.0
 
 
+def _leave_one_out(phi, support: Support, log_ratio):
+    """The posteriors of :func:`blr_posterior` given all demonstrations but one: for each i of the K, the mean
+    parameters theta (K, 938) and the Gram matrix G (K, 9, 9) with demonstration i's row of H zeroed."""
+    k = support.alpha.shape[0]
+    weights = (jnp.arange(k)[:, None] != jnp.arange(k)[None]).astype(support.tau.dtype)[..., None]  # (K, K, 1)
+    return jax.vmap(lambda w: blr_posterior(phi, support, log_ratio, weights=w))(weights)
+
+
 def blr_loo_miss(phi, support: Support, log_ratio):
     """The leave-one-out task-space miss (m) of the posterior mean at ratio exp(log_ratio): for each of the K
     demonstrations, the posterior of :func:`blr_posterior` given the other K - 1 predicts its last command q'_i,
@@ -373,16 +381,14 @@ def blr_loo_miss(phi, support: Support, log_ratio):
     from armfleet.robots.kinematics import tool_points
 
     nom = support.nominal
-    k = support.alpha.shape[0]
+    thetas, _ = _leave_one_out(phi, support, log_ratio)
 
-    def one(i):
-        w = (jnp.arange(k) != i).astype(support.tau.dtype)[:, None]  # demonstration i left out (weight 0)
-        theta, _ = blr_posterior(phi, support, log_ratio, weights=w)
-        q_pred = decode(theta, support.alpha[i])[-7:] * nom.half + nom.home
-        q_demo = support.tau[i, -7:] * nom.half + nom.home
+    def one(theta, alpha, tau):
+        q_pred = decode(theta, alpha)[-7:] * nom.half + nom.home
+        q_demo = tau[-7:] * nom.half + nom.home
         return jnp.linalg.norm(tool_points(nom.kin, q_pred) - tool_points(nom.kin, q_demo))
 
-    return jnp.mean(jax.vmap(one)(jnp.arange(k)))
+    return jnp.mean(jax.vmap(one)(thetas, support.alpha, support.tau))
 
 
 def blr_loo_noise_scale(phi, support: Support, log_ratio, log_noise):
@@ -400,16 +406,14 @@ def blr_loo_noise_scale(phi, support: Support, log_ratio, log_noise):
 
     w1, b1, _, _ = unflatten(phi)
     h = _features(w1, b1, support.alpha)  # (K, 9)
-    k = support.alpha.shape[0]
+    thetas, grams = _leave_one_out(phi, support, log_ratio)
 
-    def one(i):
-        w = (jnp.arange(k) != i).astype(support.tau.dtype)[:, None]
-        theta, g = blr_posterior(phi, support, log_ratio, weights=w)
-        lev = h[i] @ spd_solve(g, h[i][:, None])[:, 0]
-        r2 = (decode(theta, support.alpha[i]) - support.tau[i]) ** 2
+    def one(theta, g, h_i, alpha, tau):
+        lev = h_i @ spd_solve(g, h_i[:, None])[:, 0]
+        r2 = (decode(theta, alpha) - tau) ** 2
         return jnp.mean(r2 / (jnp.exp(log_noise) * (1.0 + lev)))
 
-    return jnp.maximum(jnp.mean(jax.vmap(one)(jnp.arange(k))), 1e-6)
+    return jnp.maximum(jnp.mean(jax.vmap(one)(thetas, grams, h, support.alpha, support.tau)), 1e-6)
 
 
 def blr_task_ratio(params, phi, support: Support):
