@@ -16,6 +16,8 @@ Usage: python benchmarks/blr_ratio.py --run DIR --scenario b|c   (DIR: `armfleet
 
 import argparse
 import dataclasses
+import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -63,6 +65,11 @@ def main():
     parser.add_argument("--run", required=True)
     parser.add_argument("--scenario", default="b", choices=("a", "b", "c", "d20"))
     args = parser.parse_args()
+    needed = [Path(args.run) / p for p in ("data/manifest.json", "vae/config.json", "policy/config.json")]
+    needed += [unit_result_path(args.run, (args.scenario, "blr", k)) for k in range(PRESETS["paper"].seeds)]
+    if missing := [str(p) for p in needed if not p.exists()]:  # read only: never train or generate into DIR
+        sys.exit(f"--run {args.run!r} is no finished paper-preset run with blr in ({args.scenario}): "
+                 f"{missing[0]} is missing; pass the --out of `armfleet reproduce --preset paper`")
     cfg = dataclasses.replace(PRESETS["paper"], scenarios=(args.scenario,), ablation=())
     run = Run(args.run, cfg, attach=True)
     run.unit_data()
