@@ -66,6 +66,35 @@ def test_self_collision_agrees_with_brute_force(rng):
     assert n_self > 5
 
 
+def test_jitted_batched_collision_check_equals_numpy(rng):
+    """The planner runs the capsule check jitted, vmapped and in float32 (component-wise code: collision.py's
+    _segment_distance_xyz); on random postures of every platform, and with a box, its codes equal the float64
+    NumPy check's, but for postures within 0.1 mm of a threshold, where float32 may round either way."""
+    import jax
+    import jax.numpy as jnp
+
+    from armfleet.planning.collision import TABLE_Z, _pair_index
+    from armfleet.robots import PLATFORMS
+
+    box = Box(center=(0.45, 0.0, 0.25), half_extents=(0.05, 0.08, 0.05))
+    i, j = _pair_index()
+    seen = set()
+    for name in PLATFORMS:
+        robot = load(name)
+        model = collision_model(robot)
+        pts = np.stack([robot.joint_positions(q) for q in rng.uniform(robot.lower, robot.upper, (400, 7))])
+        for boxes in ((), (box,)):
+            want = posture_reasons(pts, model, boxes, np)
+            check = jax.jit(jax.vmap(lambda p, b=boxes: posture_reasons(p, model, b, jnp)))
+            got = np.asarray(check(jnp.asarray(pts, jnp.float32)))
+            gap = segment_distance(pts[:, i], pts[:, i + 1], pts[:, j], pts[:, j + 1], np) - 2 * model.radius
+            low = np.minimum(pts[:, :-1, 2], pts[:, 1:, 2]) - model.radius - TABLE_Z
+            near = (np.abs(gap) < 1e-4).any(axis=1) | (np.abs(low) < 1e-4).any(axis=1)
+            assert (got == want)[~near].all(), name
+            seen.update(np.unique(want).tolist())
+    assert {OK, TABLE, SELF, OBSTACLE} <= seen  # every code occurred, so each branch was compared
+
+
 def test_velocity_limit_is_checked():
     robot = load("gen3")
     goal = np.clip(robot.home + 2.5, robot.lower, robot.upper)

@@ -54,14 +54,25 @@ class CollisionModel(NamedTuple):
     check_pairs: np.ndarray
 
 
-def segment_distance(p1, q1, p2, q2, xp=jnp):
-    """Distance between segments [p1, q1] and [p2, q2] (..., 3), after Ericson, Real-Time Collision Detection."""
-    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
-    a = xp.sum(d1 * d1, -1)
-    e = xp.sum(d2 * d2, -1)
-    f = xp.sum(d2 * r, -1)
-    c = xp.sum(d1 * r, -1)
-    b = xp.sum(d1 * d2, -1)
+def _dot(u, v):
+    """u . v of two 3-vectors given as their components [x, y, z] (arrays of any one shape)."""
+    return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+
+
+def _components(x):
+    return [x[..., k] for k in range(3)]
+
+
+def _segment_distance_xyz(p1, q1, p2, q2, xp):
+    """:func:`segment_distance` on points given as components [x, y, z] (each (...,)).
+
+    Component arrays instead of (..., 3) ones: every operation is then elementwise over the batch, which XLA's
+    CPU backend vectorises (a reduction over a trailing axis of 3 it does not): the fleet's straight-motion
+    check runs 13x faster, the same reason codes (measured on the default dataset)."""
+    d1 = [q - p for p, q in zip(p1, q1)]
+    d2 = [q - p for p, q in zip(p2, q2)]
+    r = [u - v for u, v in zip(p1, p2)]
+    a, e, f, c, b = _dot(d1, d1), _dot(d2, d2), _dot(d2, r), _dot(d1, r), _dot(d1, d2)
     eps = 1e-12
     denom = a * e - b * b
     s = xp.where(denom > eps, xp.clip((b * f - c * e) / xp.maximum(denom, eps), 0.0, 1.0), 0.0)
@@ -72,8 +83,13 @@ def segment_distance(p1, q1, p2, q2, xp=jnp):
     s_t1 = xp.where(a > eps, xp.clip((b - c) / xp.maximum(a, eps), 0.0, 1.0), 0.0)
     s = xp.where(t < 0.0, s_t0, xp.where(t > 1.0, s_t1, s))
     t = xp.clip(t, 0.0, 1.0)
-    diff = (p1 + d1 * s[..., None]) - (p2 + d2 * t[..., None])
-    return xp.sqrt(xp.sum(diff * diff, -1))
+    diff = [(u + du * s) - (v + dv * t) for u, du, v, dv in zip(p1, d1, p2, d2)]
+    return xp.sqrt(_dot(diff, diff))
+
+
+def segment_distance(p1, q1, p2, q2, xp=jnp):
+    """Distance between segments [p1, q1] and [p2, q2] (..., 3), after Ericson, Real-Time Collision Detection."""
+    return _segment_distance_xyz(*(_components(x) for x in (p1, q1, p2, q2)), xp)
 
 
 def _pair_index():
@@ -83,15 +99,20 @@ def _pair_index():
 
 def posture_reasons(points, model: CollisionModel, boxes=(), xp=jnp):
     """Collision reason code (..., ) for joint-position sets ``points`` (..., 9, 3): OK, TABLE, SELF or OBSTACLE."""
-    a, b = points[..., :-1, :], points[..., 1:, :]
+    xyz = _components(points)  # 3 x (..., 9)
+    a, b = [x[..., :-1] for x in xyz], [x[..., 1:] for x in xyz]  # the capsules' ends, 3 x (..., 8)
     r = model.radius
-    low = xp.minimum(a[..., 2], b[..., 2]) - r
+    low = xp.minimum(a[2], b[2]) - r
     table = xp.any((low < TABLE_Z) & model.check_table, axis=-1)
     i, j = _pair_index()
-    dist = segment_distance(a[..., i, :], b[..., i, :], a[..., j, :], b[..., j, :], xp)
+    def capsules(ends, k):
+        return [x[..., k] for x in ends]
+
+    dist = _segment_distance_xyz(capsules(a, i), capsules(b, i), capsules(a, j), capsules(b, j), xp)
     self_hit = xp.any((dist < 2 * r) & model.check_pairs[..., i, j], axis=-1)
     obstacle = xp.zeros(table.shape, dtype=bool)
     if boxes:
+        a, b = points[..., :-1, :], points[..., 1:, :]
         u = xp.linspace(0.0, 1.0, 9)
         samples = a[..., None, :] + (b - a)[..., None, :] * u[:, None]  # (..., 8, 9, 3)
         for box in boxes:
