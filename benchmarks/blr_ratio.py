@@ -15,20 +15,16 @@ Usage: python benchmarks/blr_ratio.py --run DIR --scenario b|c   (DIR: `armfleet
 """
 
 import argparse
-import dataclasses
-import sys
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from armfleet.eval.reproduce import PRESETS, Run, _load_runs, unit_result_path
-from armfleet.eval.scenarios import splits, stack_train_ids
 from armfleet.meta.methods import (MethodConfig, _features, _leave_one_out, _ours_adapt, blr_loo_miss,
                                    blr_posterior, blr_task_ratio, predict_many)
 from armfleet.models.decoder import decode, unflatten
 from armfleet.robots.ik import robot_id
+from paper_run import blr_models, open_blr_run
 
 GRID = jnp.arange(-8.0, 8.01, 0.5, dtype=jnp.float32)
 RULES = ("calibrated", "down", "up or down", "joint space", "evidence", "hindsight")
@@ -65,23 +61,11 @@ def main():
     parser.add_argument("--run", required=True)
     parser.add_argument("--scenario", default="b", choices=("a", "b", "c", "d20"))
     args = parser.parse_args()
-    needed = [Path(args.run) / p for p in ("data/manifest.json", "vae/config.json", "policy/config.json")]
-    needed += [unit_result_path(args.run, (args.scenario, "blr", k)) for k in range(PRESETS["paper"].seeds)]
-    if missing := [str(p) for p in needed if not p.exists()]:  # read only: never train or generate into DIR
-        sys.exit(f"--run {args.run!r} is no finished paper-preset run with blr in ({args.scenario}): "
-                 f"{missing[0]} is missing; pass the --out of `armfleet reproduce --preset paper`")
-    cfg = dataclasses.replace(PRESETS["paper"], scenarios=(args.scenario,), ablation=())
-    run = Run(args.run, cfg, attach=True)
-    run.unit_data()
-    run.unit_reference()
+    run, cfg, split_list, ids = open_blr_run(args.run, args.scenario)
     mcfg = MethodConfig(method="blr")
-    split_list = splits(run.ds.robots, args.scenario, cfg.n_test)
-    ids = stack_train_ids(split_list)
     per_seed = {rule: [] for rule in RULES}
     for seed in range(cfg.seeds):
-        key = run.seed_key(seed)
-        keys = jax.vmap(lambda s: jax.random.fold_in(jax.random.fold_in(key, 20), s))(jnp.arange(len(ids)))
-        params, _ = _load_runs(unit_result_path(args.run, (args.scenario, "blr", seed)).parent / "model", mcfg, keys)
+        key, params = blr_models(run, args.run, args.scenario, seed, ids, mcfg)
         errs = {rule: [] for rule in RULES}
         for s, split in enumerate(split_list):
             p = jax.tree_util.tree_map(lambda a: a[s], params)
