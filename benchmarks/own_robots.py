@@ -93,7 +93,7 @@ def main():
     goals = center + np.array(jax.random.uniform(jax.random.PRNGKey(100), (40, 3), minval=-1, maxval=1)) * half
     with tempfile.TemporaryDirectory() as tmp:
         for label, robot, arm in arms(Path(tmp)):
-            reach, refined, refused = [], [], []
+            reach, refined, refused, cv, spread = [], [], [], [], []
             for draw in range(args.draws):
                 key = jax.random.PRNGKey(draw)
                 demo_goals = center + np.array(jax.random.uniform(key, (5, 3), minval=-1, maxval=1)) * half * 0.8
@@ -101,6 +101,8 @@ def main():
                                   for g in demo_goals])
                 ends = np.stack([arm.fk(d[-1]) for d in demos])
                 states, summary, fitted = adapt_robot(model, robot, demos, ends, key=key)
+                cv.append(100 * summary["cv_end_error_m"])
+                spread.append(100 * summary["end_spread_m"])
                 policy = AdaptedPolicy(fitted, model.method, model.params, states, model.policy, model.box)
                 for out, refine in ((reach, False), (refined, True)):
                     plan = plan_actions(policy, goals, ActConfig(max_error=10.0, refine=refine))
@@ -111,7 +113,9 @@ def main():
             print(f"{label}: the adapted policy reaches {reach.mean():.2f} cm mean over {args.draws} draws of 5 "
                   f"demonstrations (draws {' / '.join(f'{r:.2f}' for r in reach)}), 40 held-out goals measured by "
                   f"pinocchio; with act's end refinement {refined.mean():.3f} cm; act's default checks refuse "
-                  f"{' / '.join(map(str, refused))} of the 40 (refined)")
+                  f"{' / '.join(map(str, refused))} of the 40 (refined); adapt's cross-validated estimate (each "
+                  f"demonstration from the other 4) {np.mean(cv):.2f} cm (draws {' / '.join(f'{c:.2f}' for c in cv)}), "
+                  f"the sampled policies' end spread {np.mean(spread):.2f} cm")
 
 
 if __name__ == "__main__":

@@ -31,7 +31,7 @@ def main():
     goals = center + np.array(jax.random.uniform(jax.random.PRNGKey(100), (40, 3), minval=-1, maxval=1)) * half
     q_nominal, _ = solve_ik([nominal], goals, key=jax.random.PRNGKey(0))
     ik_nominal = np.linalg.norm(real.fk(q_nominal[0]) - goals, axis=-1).mean()
-    adapted, refined, calibrated_ik = [], [], []
+    adapted, refined, calibrated_ik, cv = [], [], [], []
     for draw in range(args.draws):
         key = jax.random.PRNGKey(draw)
         demo_goals = center + np.array(jax.random.uniform(key, (5, 3), minval=-1, maxval=1)) * half * 0.8
@@ -52,7 +52,12 @@ def main():
         print(f"draw {draw}: adapted {100 * reach.mean():.2f} cm, refined {100 * refined[-1]:.2f} cm, IK on the "
               f"calibrated description "
               f"{100 * calibrated_ik[-1]:.2f} cm (tool offset found "
-              f"{np.round(summary['description']['tool_offset_m'], 4).tolist()} m), refused {len(plan.refused)}")
+              f"{np.round(summary['description']['tool_offset_m'], 4).tolist()} m), refused {len(plan.refused)}, "
+              f"adapt's cross-validated estimate {100 * summary['cv_end_error_m']:.2f} cm")
+        cv.append(summary["cv_end_error_m"])
+    cv = np.array(cv)
+    print(f"adapt's cross-validated estimate (each demonstration from the other 4), mean over the draws: "
+          f"{100 * cv.mean():.2f} cm (draws {100 * cv.min():.2f} .. {100 * cv.max():.2f})")
     for name, v in (("adapted policy", adapted), ("adapted policy with act's end refinement", refined),
                     ("IK on the tool-calibrated description", calibrated_ik)):
         v = np.array(v)

@@ -6,6 +6,7 @@ import json
 import jax
 import numpy as np
 import pinocchio as pin
+import pytest
 from conftest import min_jerk_demo, run_cli
 
 from armfleet.robots import load, solve_ik
@@ -74,6 +75,20 @@ def test_adapt_follows_the_demonstrations_not_the_description(tmp_path):
     print(f"true reach over 40 goals: adapted {100 * adapted.mean():.2f} cm, IK on the description "
           f"{100 * ik_nominal.mean():.2f} cm")
     assert adapted.mean() < ik_nominal.mean()
+    # adapt's cross-validated estimate (each demonstration's end predicted by the policy adapted to the other 4)
+    # is of the policy's own reach, act without the end refinement: measured with this model over 5 draws of
+    # demonstrations (benchmarks/wrong_description.py) it was 0.77-1.62 cm where that reach was 0.74-0.83 cm, so
+    # within a factor of 0.5-2.5 of it; the sample spread, the only figure adapt gave before, is no estimate of it
+    assert "cross-validated" in adapt.stdout
+    per_demo = [d["cv_end_error_m"] for d in summary["per_demo"]]
+    assert summary["cv_end_error_m"] == pytest.approx(np.mean(per_demo))
+    run_cli("act", "--policy", tmp_path / "adapted", "--goals", tmp_path / "goals.npy", "--out", tmp_path / "raw.npz",
+            "--max-error-cm", "100", "--no-refine")
+    with np.load(tmp_path / "raw.npz") as npz:
+        raw = np.linalg.norm(np.stack([arm.fk(q[-1]) for q in npz["joints"]]) - goals, axis=-1).mean()
+    print(f"adapt's cross-validated estimate {100 * summary['cv_end_error_m']:.2f} cm, the policy's true reach "
+          f"without the refinement {100 * raw:.2f} cm")
+    assert 0.5 * raw <= summary["cv_end_error_m"] <= 2.5 * raw
     # act's predictions use the calibrated tool point: they track the real robot better than the description does
     assert np.abs(np.linalg.norm(predicted - reached, axis=-1)).mean() < np.linalg.norm(
         nominal.fk(joints[:, -1]) - reached, axis=-1).mean()

@@ -102,8 +102,11 @@ class Adapt:
         fit = [d["end_error_m"] * 100 for d in summary["per_demo"]]
         out.print(f"adapted {summary['method']} to {robot.name} from {summary['demonstrations']} demonstrations: "
                   f"demo end errors {np.round(fit, 2).tolist()} cm; the {summary['samples']} sampled policies' end "
-                  f"positions spread by {summary['end_spread_m'] * 100:.2f} cm (the model's own uncertainty) "
-                  f"-> {self.out}", markup=False)
+                  f"positions spread by {summary['end_spread_m'] * 100:.2f} cm (the model's own uncertainty)"
+                  + (f"; each demonstration's end predicted from the others alone: missed by "
+                     f"{summary['cv_end_error_m'] * 100:.2f} cm on average (cross-validated: the reach error to "
+                     "expect at new goals)" if "cv_end_error_m" in summary else "")
+                  + f" -> {self.out}", markup=False)
 
 
 def parse_goals(spec: str) -> np.ndarray:

@@ -144,6 +144,39 @@ def _five(alpha, tau, nominal: Nominal | None = None) -> Support:
     return Support(jnp.asarray(alpha[idx], jnp.float32), jnp.asarray(tau[idx], jnp.float32), nominal)
 
 
+#: named stream of the cross-validation's keys: leaving demonstration i out uses fold_in(key, CV_STREAM + i)
+CV_STREAM = 100
+
+
+def cross_validated_misses(model: MetaModel, robot: Robot, alpha, tau, ends, *, key: jax.Array,
+                           n: int = SAMPLES) -> list[float] | None:
+    """Leave-one-out cross-validation of the adaptation: for each of the K demonstrations, the policy adapted to
+    the other K - 1 alone (repeated cyclically to the encoder's 5, as :func:`_five` does; kept as ``adapt_robot``
+    keeps its best) drives ``robot`` to that demonstration's goal, and its miss is the distance (m) of the
+    executed end position (float64 FK) from the measured one, ``ends`` (K, 3). alpha (K, 6) and tau (K, 98) are
+    the demonstrations' latents and normalised trajectories. None for fewer than 2 demonstrations.
+
+    An estimate of the reach error at goals the demonstrations did not show, from the demonstrations alone and
+    with one demonstration fewer than the policy has (so, if anything, pessimistic). For blr the adaptation on K
+    - 1 chooses its own prior strength among those K - 1 (blr_task_ratio), so the left-out one plays no part
+    in it. Measured on the paper run's models (benchmarks/blr_region.py, blr's own form of it through the
+    description): 0.81 / 0.92 cm where blr's true error is 0.85 / 0.94 cm in scenarios (a) / (b)."""
+    k = len(alpha)
+    if k < 2:
+        return None
+    nominal = Nominal.of(robot)
+    misses = []
+    for i in range(k):
+        rest = np.delete(np.arange(k), i)
+        states, losses, _ = adapt_policies(model.params, _five(alpha[rest], tau[rest], nominal),
+                                           jax.random.fold_in(key, CV_STREAM + i), model.method, n)
+        best = int(np.argmin(np.asarray(losses)))
+        pred = predict_many(model.params, jax.tree_util.tree_map(lambda s: s[best:best + 1], states),
+                            alpha[i:i + 1], model.method)  # (1, 1, 98)
+        misses.append(float(np.linalg.norm(executed_ends(robot, pred)[0, 0] - ends[i])))
+    return misses
+
+
 def adapt_robot(model: MetaModel, robot: Robot, joints, ends, *, key: jax.Array, keep: str = "best"):
     """Adapt to ``robot`` from demonstrations joints (K, 14, 7) / ends (K, 3) (measured end positions, the
     truth). Returns (states, summary, robot): the robot that predicts as the demonstrations show, the description
@@ -177,6 +210,11 @@ def adapt_robot(model: MetaModel, robot: Robot, joints, ends, *, key: jax.Array,
                       "end_error_m": float(np.linalg.norm(robot.fk(fit_q[k, -1]) - ends[k])),
                       "match_distance_m": float(match[k])} for k in range(len(alpha))],
     }
+    cv = cross_validated_misses(model, robot, alpha, tau, ends, key=key, n=n)
+    if cv is not None:
+        summary["cv_end_error_m"] = float(np.mean(cv))
+        for d, miss in zip(summary["per_demo"], cv):
+            d["cv_end_error_m"] = miss
     # the model's own uncertainty: spread of predicted end positions across the samples on probe goals
     probes = sample_targets(TargetConfig(count=20, center=tuple(model.box[0]), half_extents=tuple(model.box[1])),
                             key=jax.random.fold_in(key, 1))
@@ -192,6 +230,12 @@ def adapt_robot(model: MetaModel, robot: Robot, joints, ends, *, key: jax.Array,
             "reaching errors of that size or more (the demonstrations may lie outside the model's workspace, or the "
             "robot is unlike the model's training robots); the sample spread "
             f"({100 * summary['end_spread_m']:.2f} cm) is the model's own uncertainty and does not measure this")
+    if cv is not None and summary["cv_end_error_m"] > FIT_WARNING_M:
+        warnings_.append(
+            f"each demonstration's end, predicted by the policy adapted to the other {len(alpha) - 1} alone, is missed "
+            f"by {100 * summary['cv_end_error_m']:.1f} cm on average: expect reaching errors of about that size at "
+            "goals the demonstrations did not show (more demonstrations, spread over the workspace, or `act "
+            "--refine` help)")
     if model.train_latents is not None and REGISTRY[model.method.method].task_latent:
         z = np.asarray(encode_task(model.params, support)[0])
         train = model.train_latents
