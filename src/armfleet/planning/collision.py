@@ -92,6 +92,11 @@ def segment_distance(p1, q1, p2, q2, xp=jnp):
     return _segment_distance_xyz(*(_components(x) for x in (p1, q1, p2, q2)), xp)
 
 
+def _take(components, index):
+    """The capsules ``index`` (P,) of each component (..., 8): 3 x (..., P)."""
+    return [x[..., index] for x in components]
+
+
 def _pair_index():
     i, j = np.triu_indices(N_SEGMENTS, k=2)  # neighbours share a joint and always touch
     return i, j
@@ -105,10 +110,7 @@ def posture_reasons(points, model: CollisionModel, boxes=(), xp=jnp):
     low = xp.minimum(a[2], b[2]) - r
     table = xp.any((low < TABLE_Z) & model.check_table, axis=-1)
     i, j = _pair_index()
-    def capsules(ends, k):
-        return [x[..., k] for x in ends]
-
-    dist = _segment_distance_xyz(capsules(a, i), capsules(b, i), capsules(a, j), capsules(b, j), xp)
+    dist = _segment_distance_xyz(_take(a, i), _take(b, i), _take(a, j), _take(b, j), xp)
     self_hit = xp.any((dist < 2 * r) & model.check_pairs[..., i, j], axis=-1)
     obstacle = xp.zeros(table.shape, dtype=bool)
     if boxes:

@@ -151,15 +151,16 @@ CV_STREAM = 100
 def cross_validated_misses(model: MetaModel, robot: Robot, alpha, tau, ends, *, key: jax.Array,
                            n: int = SAMPLES) -> list[float] | None:
     """Leave-one-out cross-validation of the adaptation: for each of the K demonstrations, the policy adapted to
-    the other K - 1 alone (repeated cyclically to the encoder's 5, as :func:`_five` does; kept as ``adapt_robot``
-    keeps its best) drives ``robot`` to that demonstration's goal, and its miss is the distance (m) of the
-    executed end position (float64 FK) from the measured one, ``ends`` (K, 3). alpha (K, 6) and tau (K, 98) are
-    the demonstrations' latents and normalised trajectories. None for fewer than 2 demonstrations.
+    the other K - 1 alone (as :func:`_five` gives them to the encoder: repeated cyclically to 5, or the first 5;
+    kept as ``adapt_robot`` keeps its best) drives ``robot`` to that demonstration's goal, and its miss is the
+    distance (m) of the executed end position (float64 FK) from the measured one, ``ends`` (K, 3). alpha (K, 6)
+    and tau (K, 98) are the demonstrations' latents and normalised trajectories. None for fewer than 2
+    demonstrations.
 
     An estimate of the reach error at goals the demonstrations did not show, from the demonstrations alone and
-    with one demonstration fewer than the policy has (so, if anything, pessimistic). For blr the adaptation on K
-    - 1 chooses its own prior strength among those K - 1 (blr_task_ratio), so the left-out one plays no part
-    in it. Measured on the paper run's models (benchmarks/blr_region.py, blr's own form of it through the
+    with one demonstration fewer than the policy has (so, if anything, pessimistic). For blr the adaptation to
+    the K - 1 chooses its own prior strength among them (blr_task_ratio), so the left-out one plays no part in
+    it. Measured on the paper run's models (benchmarks/blr_region.py, blr's own form of it through the
     description): 0.81 / 0.92 cm where blr's true error is 0.85 / 0.94 cm in scenarios (a) / (b)."""
     k = len(alpha)
     if k < 2:
@@ -234,8 +235,8 @@ def adapt_robot(model: MetaModel, robot: Robot, joints, ends, *, key: jax.Array,
         warnings_.append(
             f"each demonstration's end, predicted by the policy adapted to the other {len(alpha) - 1} alone, is missed "
             f"by {100 * summary['cv_end_error_m']:.1f} cm on average: expect reaching errors of about that size at "
-            "goals the demonstrations did not show (more demonstrations, spread over the workspace, or `act "
-            "--refine` help)")
+            "goals the demonstrations did not show (more demonstrations, spread over the workspace, help; act's end "
+            "refinement, its default, corrects each trajectory's end on the robot model)")
     if model.train_latents is not None and REGISTRY[model.method.method].task_latent:
         z = np.asarray(encode_task(model.params, support)[0])
         train = model.train_latents
