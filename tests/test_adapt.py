@@ -271,3 +271,28 @@ def test_a_copied_model_works_without_the_original(trained_model, my_robot, tmp_
                "--max-error-cm", "50")
     assert act.returncode == 0, act.stderr[-1500:]
     assert json.loads((tmp_path / "t.json").read_text())["trajectories"][0]["goal_index"] == 0
+
+
+def test_cross_validation_with_fewer_demonstrations(trained_model, my_robot, tmp_path):
+    """adapt's cross-validated estimate leaves each demonstration out in turn: with 3 demonstrations it has 3
+    misses, each the policy adapted to the other 2 (repeated to the encoder's 5) against that demonstration's
+    measured end, all finite and positive, their mean the summary's figure and the one adapt prints; with one
+    demonstration there is nothing to leave out, and adapt says nothing of it."""
+    home = np.asarray(json.loads((my_robot / "robot.json").read_text())["home"])
+    arm = PinArm(my_robot / "my_panda.urdf")
+    goals = np.array([[0.40, -0.08, 0.20], [0.52, 0.1, 0.3], [0.45, 0.0, 0.22]])
+    demos = np.stack([min_jerk_demo(home, arm.ik(g, home)) for g in goals])
+    for k in (3, 1):
+        ends = np.stack([arm.fk(d[-1]) for d in demos[:k]])
+        np.savez(tmp_path / f"demos{k}.npz", joints=demos[:k], end_positions=ends)
+        run = _cli("adapt", "--model", trained_model / "ours", "--robot", my_robot / "robot.json", "--demos",
+                   tmp_path / f"demos{k}.npz", "--out", tmp_path / f"adapted{k}")
+        assert run.returncode == 0, run.stderr[-1500:]
+        summary = json.loads((tmp_path / f"adapted{k}" / "summary.json").read_text())
+        misses = [d.get("cv_end_error_m") for d in summary["per_demo"]]
+        if k == 1:
+            assert misses == [None] and "cv_end_error_m" not in summary and "cross-validated" not in run.stdout
+            continue
+        assert all(np.isfinite(m) and m > 0 for m in misses) and len(misses) == 3
+        assert summary["cv_end_error_m"] == pytest.approx(np.mean(misses))
+        assert f"missed by {100 * summary['cv_end_error_m']:.2f} cm on average (cross-validated" in run.stdout
