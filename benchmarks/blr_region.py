@@ -29,11 +29,9 @@ import numpy as np
 from armfleet.eval.metrics import chi2_3_90, coverage90, executed_ends
 from armfleet.meta.methods import (RATIO_FLOOR, RATIO_STEP, RATIO_STEPS, MethodConfig, _ours_adapt, _task_log_noise,
                                    blr_loo_miss, blr_loo_noise_scale, blr_posterior, blr_sample, blr_task_ratio,
-                                   predict_many)
-from armfleet.models.decoder import decode
+                                   nominal_miss, predict_many)
 from armfleet.robots.ik import robot_id
 from paper_run import blr_models, open_blr_run
-from armfleet.robots.kinematics import tool_points
 
 MCFG = MethodConfig(method="blr")
 K = 5
@@ -42,11 +40,8 @@ K = 5
 def _miss(phi, sup, log_ratio, weights, i):
     """Tool-point miss (m) through the nominal description of demonstration i's last command, predicted by the
     posterior given the demonstrations of ``weights`` (K, 1)."""
-    nom = sup.nominal
     theta, _ = blr_posterior(phi, sup, log_ratio, weights=weights)
-    q_pred = decode(theta, sup.alpha[i])[-7:] * nom.half + nom.home
-    q_demo = sup.tau[i, -7:] * nom.half + nom.home
-    return jnp.linalg.norm(tool_points(nom.kin, q_pred) - tool_points(nom.kin, q_demo))
+    return nominal_miss(theta, sup.alpha[i], sup.tau[i], sup.nominal)
 
 
 @jax.jit

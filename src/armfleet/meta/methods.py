@@ -378,17 +378,19 @@ def blr_loo_miss(phi, support: Support, log_ratio):
     its link lengths are a few percent off, as the difference of two nearby postures under the same model. Only
     the last layer's step leaves demonstration i out: the prior phi, ours' adaptation, saw all K, which favours
     the prior (a higher ratio)."""
+    thetas, _ = _leave_one_out(phi, support, log_ratio)
+    miss = jax.vmap(lambda theta, alpha, tau: nominal_miss(theta, alpha, tau, support.nominal))
+    return jnp.mean(miss(thetas, support.alpha, support.tau))
+
+
+def nominal_miss(theta, alpha, tau, nominal: Nominal):
+    """The distance (m) between the tool points, through the ``nominal`` description, of the last command that
+    the decoder theta (938,) predicts for alpha (6,) and of the demonstrated trajectory tau (98,)'s last one."""
     from armfleet.robots.kinematics import tool_points
 
-    nom = support.nominal
-    thetas, _ = _leave_one_out(phi, support, log_ratio)
-
-    def one(theta, alpha, tau):
-        q_pred = decode(theta, alpha)[-7:] * nom.half + nom.home
-        q_demo = tau[-7:] * nom.half + nom.home
-        return jnp.linalg.norm(tool_points(nom.kin, q_pred) - tool_points(nom.kin, q_demo))
-
-    return jnp.mean(jax.vmap(one)(thetas, support.alpha, support.tau))
+    q_pred = decode(theta, alpha)[-7:] * nominal.half + nominal.home
+    q_demo = tau[-7:] * nominal.half + nominal.home
+    return jnp.linalg.norm(tool_points(nominal.kin, q_pred) - tool_points(nominal.kin, q_demo))
 
 
 def blr_loo_noise_scale(phi, support: Support, log_ratio, log_noise):
