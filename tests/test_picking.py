@@ -85,6 +85,27 @@ def test_a_longer_gripper_is_a_new_robot():
     np.testing.assert_allclose(picking_robot(0.02).fk(q2[:, -1]), grasps, atol=1e-3)
 
 
+def test_grasp_motions_are_consistent_over_the_picking_area():
+    """One IK branch over the whole area (the paper's consistent trajectories): targets within 5 mm get last
+    commands within 0.1 rad, for the reference and every test gripper. Started from home instead (the previous
+    code), the reference YuMi's solutions switched branch across y = -0.12 m (the first joint +0.8 rad on one
+    side, -0.9 on the other): the largest such difference was 2.2, 2.2 and 2.1 rad for the -1, 0 and +1 cm
+    grippers (0.03 rad for +2 cm)."""
+    from scipy.spatial import cKDTree
+
+    from armfleet.picking.scene import AREA_CENTER, AREA_HALF, GRASP_HEIGHT
+
+    xy = np.array(AREA_CENTER) + np.random.default_rng(3).uniform(-1, 1, (400, 2)) * np.array(AREA_HALF)
+    pairs = cKDTree(xy).query_pairs(0.005, output_type="ndarray")
+    assert len(pairs) > 50
+    grasps = np.c_[xy, np.full(len(xy), GRASP_HEIGHT)]
+    for gripper in TEST_GRIPPERS:
+        q, ok = grasp_motion(picking_robot(gripper), grasps)
+        assert ok.all()
+        jump = np.abs(q[pairs[:, 0], -1] - q[pairs[:, 1], -1]).max(axis=1)
+        assert jump.max() < 0.1, (gripper, jump.max())
+
+
 def test_padding_a_small_ik_batch_changes_no_rows_bits():
     """pose_ik pads a call of n <= 256 targets to a power of two rows (fewer programs to compile): every row is
     the one the solver gives for the unpadded batch, bit for bit."""

@@ -12,6 +12,14 @@ home, which keeps postures of one target alike over the fleet: consistent trajec
 The reference motion to a grasp point g (``grasp_motion``), 14 commands as every armfleet trajectory: 10
 min-jerk steps in joint space from home to the pre-grasp pose ``APPROACH`` m above g, then 4 steps straight down
 (pose IK at 3/4, 1/2, 1/4 and 0 of the approach height, each started from the previous one).
+
+Consistent motions (the paper's condition for a smooth latent space): every pre-grasp IK starts from the robot's
+own pre-grasp posture at the picking area's centre (:func:`area_seed`), not from home. Started from home, the
+reference YuMi's solutions switched branch across the line y = -0.12 m (the first joint +0.8 rad on one side,
+-0.9 on the other, every pose exact): 137 of 13,291 pairs of training targets within 5 mm had last commands
+more than 0.5 rad apart, and the CNN's latents of the evaluation scenes near that line were off by 0.5-0.9
+standard deviations (0.09 on average), so their picks failed for every seed and gripper. From the centre's
+posture one branch covers the whole area (measured along lines x = 0.30, 0.36, 0.42 m, y -0.23..0.07 m).
 """
 
 from __future__ import annotations
@@ -24,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from armfleet.errors import ConfigError
+from armfleet.picking.scene import AREA_CENTER, GRASP_HEIGHT
 from armfleet.planning.trajectory import min_jerk
 from armfleet.robots.ik import stack_params
 from armfleet.robots.kinematics import KinParams, chain_frames, jacobian_from_frames
@@ -104,15 +113,23 @@ def pose_ik(robot, targets, q0=None, *, cfg: PoseIKConfig = PoseIKConfig()):
     return q, np.linalg.norm(fr.points[:, -1] - targets, axis=-1), np.arccos(np.clip(-fr.tip_rot[:, 2, 2], -1, 1))
 
 
+def area_seed(robot, *, cfg: PoseIKConfig = PoseIKConfig()) -> np.ndarray:
+    """The start posture (7,) of every pre-grasp IK of ``robot``: its pre-grasp pose above the picking area's
+    centre, solved from home (module docstring: one IK branch over the whole area)."""
+    centre = np.array([*AREA_CENTER, GRASP_HEIGHT + APPROACH])
+    return pose_ik(robot, centre[None], cfg=cfg)[0][0]
+
+
 def grasp_motion(robot, grasps, *, cfg: PoseIKConfig = PoseIKConfig()):
     """The reference motion of ``robot`` to grasp points ``grasps`` (N, 3).
 
     Returns commands (N, 14, 7) in radians and valid (N,) bool: every pose within the IK tolerances, and no
-    descent step turning a joint by more than 0.35 rad (a flip of the wrist between two poses 2 cm apart)."""
+    descent step turning a joint by more than 0.35 rad (a flip of the wrist between two poses 2 cm apart). Each
+    target's motion depends on that target alone (the IK starts from :func:`area_seed`)."""
     grasps = np.asarray(grasps, dtype=np.float64).reshape(-1, 3)
     n = len(grasps)
     lift = np.array([0.0, 0.0, APPROACH])
-    q_pre, e_pre, t_pre = pose_ik(robot, grasps + lift, cfg=cfg)
+    q_pre, e_pre, t_pre = pose_ik(robot, grasps + lift, area_seed(robot, cfg=cfg), cfg=cfg)
     poses, ok = [], (e_pre < cfg.tolerance) & (t_pre < cfg.tilt_tolerance)
     q = q_pre
     for frac in np.arange(N_DESCENT - 1, -1, -1) / N_DESCENT:
