@@ -195,6 +195,13 @@ def test_wilson_interval_is_the_score_test_inversion(k, n):
     np.testing.assert_allclose(wilson95(k, n), (lo, hi), atol=1e-9)
 
 
+def test_wilson_interval_holds_its_rate_at_the_ends():
+    """0 of n and n of n: the interval's end is the rate itself, exactly (the success figure draws rate - lo and
+    hi - rate as error bars, which must not be negative; 0 of 200 picks once stopped a paper run there)."""
+    for n in range(1, 1001):
+        assert wilson95(0, n)[0] == 0.0 and wilson95(n, n)[1] == 1.0
+
+
 def test_restart_selection_takes_the_lowest_training_loss_per_seed():
     from armfleet.picking.experiment import restart_keys, select_restarts
 

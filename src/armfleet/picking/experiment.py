@@ -113,7 +113,8 @@ PRESETS = {
     # 3000 epochs; 3 training seeds; 200 evaluation scenes per gripper (the paper: 20 real picks)
     # the task-space term on the tool pose (end_keypoints 2) with weight 3 and a cosine schedule: measured against the
     # tool point alone on the previous release's paper run (see task_data); over the last 5 commands (end_steps 5: the
-    # descent too): 91.5-92.7% per gripper against 60-69% at paper size, same data and CNN (results/picking)
+    # descent too): 91.5-92.7% per gripper against 60-69% at paper size, same data and CNN; with one IK branch over
+    # the area (picking.ik.area_seed) 91.8-93.0%, two of the three seeds 98.5-99.5% (results/picking)
     "paper": PickingConfig(train_scenes=3000, vae=VAEConfig(steps=4000), cnn=CNNConfig(epochs=16),
                            train=TrainConfig(epochs=3000, learning_rate=1e-3, end_weight=3.0, schedule="cosine"),
                            end_steps=5),
@@ -146,7 +147,9 @@ def wilson95(k: int, n: int) -> tuple[float, float]:
     p = k / n
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return max(0.0, centre - half), min(1.0, centre + half)
+    # the ends at k = 0 and k = n are exactly 0 and 1 (the closed form rounds them to 1e-17 above 0 or below 1,
+    # which put the rate outside its own interval)
+    return (0.0 if k == 0 else max(0.0, centre - half)), (1.0 if k == n else min(1.0, centre + half))
 
 
 def gripper_label(d: float) -> str:
