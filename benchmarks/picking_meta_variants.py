@@ -1,7 +1,10 @@
 """A meta-training variant of ours on a finished picking run's data and CNN, one restart per seed (restart 0's
 keys, as a run without restarts trains), evaluated like the run (the best of 20 sampled policies, the run's
 evaluation keys) on the +0 and +2 cm grippers. Variants: ``base`` (the paper preset), ``s8`` (the tool-pose
-term on the last 8 commands instead of 5), ``w5`` (its weight 5 instead of 3), ``e4500`` (4500 epochs).
+term on the last 8 commands instead of 5), ``w5`` (its weight 5 instead of 3), ``e4500`` (4500 epochs), ``std``
+(every latent the meta-learner sees, of the fleet's motions, the demonstrations and the evaluation scenes,
+standardised by the fleet latents' mean and spread: the decoders' input centred, see
+benchmarks/picking_dead_units.py).
 
 Usage: python benchmarks/picking_meta_variants.py --run DIR --variant s8
 """
@@ -22,7 +25,7 @@ from armfleet.picking.robot import picking_robot
 
 BASE = PRESETS["paper"]
 VARIANTS = {"base": {}, "s8": dict(end_steps=8), "w5": dict(train=dataclasses.replace(BASE.train, end_weight=5.0)),
-            "e4500": dict(train=dataclasses.replace(BASE.train, epochs=4500))}
+            "e4500": dict(train=dataclasses.replace(BASE.train, epochs=4500)), "std": {}}
 
 
 def main():
@@ -35,6 +38,10 @@ def main():
     data = load_data(args.run / "data")
     cnn = load_checkpoint(args.run / "models" / "cnn", init_cnn(jax.random.PRNGKey(0)), kind="picking-cnn")
     lat = {k: np.asarray(predict_latents(cnn, v)) for k, v in data["images"].items()}
+    if name == "std":
+        fleet = lat["train"][:cfg.fleet_targets]
+        mean, sd = fleet.mean(axis=0), fleet.std(axis=0)
+        lat = {k: (v - mean) / sd for k, v in lat.items()}
     t = time.time()
     params, final = meta_train(cfg, "ours", task_data(cfg, data, lat["train"][:cfg.fleet_targets]),
                                jax.random.PRNGKey(cfg.seed))
