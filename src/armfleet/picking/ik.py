@@ -18,8 +18,8 @@ own pre-grasp posture at the picking area's centre (:func:`area_seed`), not from
 reference YuMi's solutions switched branch across the line y = -0.12 m (the first joint +0.8 rad on one side,
 -0.9 on the other, every pose exact): 137 of 13,291 pairs of training targets within 5 mm had last commands
 more than 0.5 rad apart, and the CNN's latents of the evaluation scenes near that line were off by up to 0.9
-standard deviations (0.09 on average). From the centre's
-posture one branch covers the whole area (measured along lines x = 0.30, 0.36, 0.42 m, y -0.23..0.07 m).
+standard deviations (0.09 on average). From the centre's posture one branch covers the whole area (measured
+along lines x = 0.30, 0.36, 0.42 m, y -0.23..0.07 m; ``benchmarks/picking_consistency.py``).
 """
 
 from __future__ import annotations
