@@ -17,12 +17,10 @@ import numpy as np
 from armfleet.checkpoint import load_checkpoint
 from armfleet.meta.baselines import best_sample
 from armfleet.meta.methods import MethodConfig, adapt_samples, init, predict_many
-from armfleet.picking.cnn import init_cnn, predict_latents
-from armfleet.picking.experiment import PRESETS, demonstrations, eval_key, load_data, pick_all
+from armfleet.picking.experiment import demonstrations, eval_key, load_data, meta_latents, open_run, pick_all
 from armfleet.picking.robot import picking_robot
 from armfleet.rollout import executed_commands
 
-CFG = PRESETS["paper"]  # the run's seeds and key
 #: name: (sampled policies, inner steps, how one policy is made of them)
 VARIANTS = {"best20": (20, 1, "best"), "best100": (100, 1, "best"), "mean20": (20, 1, "mean"),
             "steps2": (20, 2, "best"), "steps3": (20, 3, "best")}
@@ -39,7 +37,7 @@ def variant_commands(params, robot, support, latents, key, samples, steps, how) 
     """Executed commands (seeds, E, 14, 7) of every seed's policy made as the variant says."""
     mcfg = MethodConfig(method="ours", inner_steps=steps)
     out = []
-    for s in range(CFG.seeds):
+    for s in range(jax.tree_util.tree_leaves(params)[0].shape[0]):
         p = jax.tree_util.tree_map(lambda a: a[s], params)
         states, losses = adapt_samples(p, support, jax.random.fold_in(key, s), mcfg, n=samples)
         if how == "best":
@@ -55,18 +53,17 @@ def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--run", type=Path, required=True)
     run = parser.parse_args().run
-    data = load_data(run / "data")
-    cnn = load_checkpoint(run / "models" / "cnn", init_cnn(jax.random.PRNGKey(0)), kind="picking-cnn")
-    latents = {k: np.asarray(predict_latents(cnn, v)) for k, v in data["images"].items()}
+    cfg, data, _, _, latents = open_run(run)
+    latents = meta_latents(cfg, latents, "ours")  # what the run's ours saw
     template = jax.vmap(lambda k: init(k, MethodConfig(method="ours")))(
-        jax.random.split(jax.random.PRNGKey(0), CFG.seeds))
+        jax.random.split(jax.random.PRNGKey(0), cfg.seeds))
     params = load_checkpoint(run / "models" / "ours", template, kind="picking-meta")
     jobs, names = [], []
     for gripper in (0.0, 0.02):
         robot = picking_robot(gripper)
         support, _ = demonstrations(robot, data, latents["demo"])
         # the run's evaluation key of this gripper, and ours' row (the first method)
-        key = jax.random.fold_in(eval_key(jax.random.PRNGKey(CFG.seed), gripper), 0)
+        key = jax.random.fold_in(eval_key(jax.random.PRNGKey(cfg.seed), gripper), 0)
         for name, (samples, steps, how) in VARIANTS.items():
             jobs.append((run, gripper, variant_commands(params, robot, support, latents["eval"], key, samples, steps,
                                                         how)))

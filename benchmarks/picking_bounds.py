@@ -20,14 +20,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from armfleet.checkpoint import load_checkpoint
 from armfleet.meta.baselines import OracleConfig, train_oracle
 from armfleet.meta.methods import EndTarget, end_keypoints
 from armfleet.models.decoder import decode
 from armfleet.models.normalize import normalize, scales
-from armfleet.models.vae import VAEConfig, encode, init_vae
-from armfleet.picking.cnn import init_cnn, predict_latents
-from armfleet.picking.experiment import load_data, pick_all
+from armfleet.models.vae import encode
+from armfleet.picking.experiment import open_run, pick_all
 from armfleet.picking.ik import grasp_motion
 from armfleet.picking.robot import picking_robot
 from armfleet.robots.kinematics import chain_frames
@@ -52,16 +50,12 @@ def main():
     parser.add_argument("--run", type=Path, required=True)
     parser.add_argument("--scenes", type=int, default=200)
     args = parser.parse_args()
-    data = load_data(args.run / "data")
-    vae = load_checkpoint(args.run / "models" / "vae", init_vae(jax.random.PRNGKey(0), VAEConfig()),
-                          kind="picking-vae")
-    cnn = load_checkpoint(args.run / "models" / "cnn", init_cnn(jax.random.PRNGKey(0)), kind="picking-cnn")
+    _, data, vae, _, latents = open_run(args.run)
     robot = picking_robot(0.0)
     scenes = data["scenes"]["eval"][:args.scenes]
     ok = data["ref_ok"]
     tau = normalize(robot, data["ref_q"])
     home, half = scales(robot)
-    latents = {k: predict_latents(cnn, data["images"][k]) for k in ("train", "eval")}
     scripted, scripted_ok = grasp_motion(robot, np.array([s.grasp_point for s in scenes]))
     ideal_eval = np.asarray(encode(vae, jnp.asarray(normalize(robot, scripted), jnp.float32))[0])
     ideal_train = np.asarray(encode(vae, jnp.asarray(tau, jnp.float32))[0])

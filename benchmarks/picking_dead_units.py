@@ -4,39 +4,41 @@ Re-runs the first epochs of chosen meta-training restarts of ours (the run's own
 same program as the run, fewer runs vmapped beside each other, so the losses agree with the run's log at epoch 0
 and drift by float rounding after) and counts, for 50 draws of the task latent from the prior, how many of the
 decoder's 8 hidden ReLU units are inactive for all of the fleet's 200 training latents (``--epochs 0``: at
-initialisation). Measured on the committed run: 1-4 dead at initialisation in the nine restarts (the CNN's
-latents have offsets up to 4.8 against spreads of 0.3-1.4, and the decoders' first layer is initialised for
-centred inputs); seed 1's stuck restart 6.4 after 60 epochs.
+initialisation). The latents are what the run's meta-learners saw (armfleet.picking.experiment.meta_latents);
+``--raw``: the CNN's own latents, as the previous release fed them. Measured on the previous release's paper run
+(3 restarts, raw latents): 1-4 dead at initialisation in the nine restarts (the CNN's latents have offsets up to
+4.8 against spreads of 0.3-1.4, and the decoders' first layer is initialised for centred inputs); seed 1's stuck
+restart 6.4 after 60 epochs.
 
-Usage: python benchmarks/picking_dead_units.py --run DIR [--runs 2 3 4 5] [--epochs 60]
-(run index = seed * restarts + restart: with the paper preset's 3 restarts, 3 4 5 are seed 1's)
+Usage: python benchmarks/picking_dead_units.py --run DIR [--runs 0 1 2] [--epochs 60] [--raw]
+(run index = seed * restarts + restart, restarts as the run's config says)
 """
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from armfleet.checkpoint import load_checkpoint
 from armfleet.meta.methods import MethodConfig, mlp
 from armfleet.meta.train import make_step
 from armfleet.models.decoder import HIDDEN, unflatten
-from armfleet.picking.cnn import init_cnn, predict_latents
-from armfleet.picking.experiment import PRESETS, load_data, restart_keys, task_data
+from armfleet.picking.experiment import meta_latents, open_run, restart_keys, task_data
 
 
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--run", type=Path, required=True)
-    parser.add_argument("--runs", type=int, nargs="+", default=[2, 3, 4, 5])
+    parser.add_argument("--runs", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--epochs", type=int, default=60)
+    parser.add_argument("--raw", action="store_true", help="the CNN's own latents, not the standardised ones")
     args = parser.parse_args()
-    cfg = PRESETS["paper"]
-    data = load_data(args.run / "data")
-    cnn = load_checkpoint(args.run / "models" / "cnn", init_cnn(jax.random.PRNGKey(0)), kind="picking-cnn")
-    latents = predict_latents(cnn, data["images"]["train"][:cfg.fleet_targets])
+    cfg, data, _, _, latents = open_run(args.run)
+    if args.raw:
+        cfg = dataclasses.replace(cfg, standardize_latents=())
+    latents = meta_latents(cfg, latents, "ours")["train"][:cfg.fleet_targets]
     keys = restart_keys(jax.random.PRNGKey(cfg.seed), cfg.seeds, cfg.restarts)[np.array(args.runs)]
     ids = np.tile(np.arange(cfg.fleet), (len(args.runs), 1))
     state, step = make_step(MethodConfig(method="ours"), cfg.train, task_data(cfg, data, latents), ids, keys=keys)

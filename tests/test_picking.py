@@ -212,6 +212,33 @@ def test_restart_selection_takes_the_lowest_training_loss_per_seed():
     np.testing.assert_array_equal(restart_keys(jax.random.PRNGKey(0), 2, 1), keys[::3])
 
 
+def test_meta_latents_standardise_the_fleet_and_map_every_split_alike():
+    """The meta-learners' inputs: the fleet's training latents get mean 0 and spread 1 per component, and the
+    evaluation and demonstration latents the same affine map (a scene seen in two splits gets one input); latents
+    beyond ``fleet_targets`` do not move the map; a constant component stays finite; for a method not named,
+    nothing changes."""
+    import dataclasses
+
+    from armfleet.picking.experiment import PRESETS, meta_latents
+
+    cfg = dataclasses.replace(PRESETS["tiny"], fleet_targets=40, standardize_latents=("ours",))
+    rng = np.random.default_rng(0)
+    train = rng.normal(size=(60, 6)) * [0.3, 1.4, 1, 1, 1, 0.5] + [4.8, -0.8, 0, 1, 2, 3]
+    train[:, 3] = 1.0  # a constant component
+    lat = {"train": train, "eval": train[[5, 7]], "demo": train[[45]]}
+    seen = meta_latents(cfg, lat, "ours")
+    fleet = seen["train"][:40]
+    np.testing.assert_allclose(fleet.mean(axis=0), 0, atol=1e-5)
+    np.testing.assert_allclose(np.delete(fleet.std(axis=0), 3), 1, atol=1e-5)
+    assert np.all(np.isfinite(seen["train"]))
+    np.testing.assert_array_equal(seen["eval"], seen["train"][[5, 7]])
+    np.testing.assert_array_equal(seen["demo"], seen["train"][[45]])
+    moved = meta_latents(cfg, {**lat, "train": np.concatenate([train[:40], train[40:] + 100])}, "ours")
+    np.testing.assert_array_equal(moved["eval"], seen["eval"])
+    off = meta_latents(cfg, lat, "maml")  # a method not in standardize_latents
+    assert all(off[k] is lat[k] for k in lat)
+
+
 def test_tiny_picking_run_end_to_end(tmp_path):
     out = tmp_path / "pick"
     run = run_cli("reproduce", "--experiment", "picking", "--preset", "tiny", "--out", out)
@@ -229,6 +256,12 @@ def test_tiny_picking_run_end_to_end(tmp_path):
     for name in ("success.png", "frames.png", "pick.gif", "pick.png", "report.md", "pick.json"):
         assert (out / name).stat().st_size > 0, name
     assert "smoke test" in (out / "report.md").read_text()
+    # an analysis opens the run as it was configured
+    from armfleet.picking.experiment import PRESETS, config_dict, config_from_dict, open_run
+
+    cfg, data, _, _, latents = open_run(out)
+    assert cfg == PRESETS["tiny"] and latents["eval"].shape == (cfg.eval_scenes, 6)
+    assert all(config_from_dict(config_dict(c)) == c for c in PRESETS.values())
     # resumed: every stage is loaded, the results are the same
     again = run_cli("reproduce", "--experiment", "picking", "--preset", "tiny", "--out", out)
     assert json.loads((out / "results.json").read_text())["grippers"] == results["grippers"]

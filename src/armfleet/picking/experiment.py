@@ -36,7 +36,7 @@ import numpy as np
 from armfleet.checkpoint import load_checkpoint, save_checkpoint
 from armfleet.errors import ConfigError
 from armfleet.eval.metrics import mean_ci95
-from armfleet.io import atomic_write_bytes, atomic_write_text, is_resumable, start_resumable
+from armfleet.io import atomic_write_bytes, atomic_write_text, is_resumable, marked_kind, start_resumable
 from armfleet.meta.baselines import best_sample
 from armfleet.meta.methods import METHODS, MethodConfig, Support, adapt_samples, end_keypoints, init, predict_many
 from armfleet.meta.train import TaskData, TrainConfig, meta_train_runs
@@ -66,7 +66,9 @@ class PickingConfig:
     gripper, method and seed; samples: sampled policies per adaptation (j); end_keypoints: the chain points the
     task-space term of the outer loss matches at the last command (1: the tool point, as in reaching; 2: the last
     joint's origin too, which fixes the tool axis; see :func:`task_data`); end_steps: the last commands whose
-    keypoints the term matches (1: the grasp pose; 5: the pre-grasp pose and the descent too, a path term)."""
+    keypoints the term matches (1: the grasp pose; 5: the pre-grasp pose and the descent too, a path term);
+    standardize_latents: the methods whose meta-learners see every latent standardised by the fleet latents' mean
+    and spread (:func:`meta_latents`; ours, not MAML: measured there)."""
 
     fleet: int = 100
     train_scenes: int = 2000
@@ -86,6 +88,7 @@ class PickingConfig:
     grippers: tuple[float, ...] = TEST_GRIPPERS
     end_keypoints: int = 2
     end_steps: int = 1
+    standardize_latents: tuple[str, ...] = ("ours",)
 
     def __post_init__(self):
         for m in self.methods:
@@ -102,6 +105,9 @@ class PickingConfig:
                               f"{self.end_keypoints}")
         if isinstance(self.end_steps, bool) or not isinstance(self.end_steps, int) or not 1 <= self.end_steps <= 14:
             raise ConfigError(f"end_steps must be a whole number in 1..14, got {self.end_steps!r}")
+        for m in self.standardize_latents:
+            if m not in METHODS:
+                raise ConfigError(f"standardize_latents: unknown method {m!r}: choose from {', '.join(METHODS)}")
         if self.demo_scenes < SHOTS:
             raise ConfigError(f"demo_scenes {self.demo_scenes} must be at least {SHOTS}")
         if self.train.meta_batch > self.fleet:
@@ -114,8 +120,9 @@ PRESETS = {
     # the task-space term on the tool pose (end_keypoints 2) with weight 3 and a cosine schedule: measured against the
     # tool point alone on the previous release's paper run (see task_data); over the last 5 commands (end_steps 5: the
     # descent too): 91.5-92.7% per gripper against 60-69% at paper size, same data and CNN; with one IK branch over
-    # the area (picking.ik.area_seed) 91.8-93.0%, two of the three seeds 98.5-99.5% (results/picking)
-    "paper": PickingConfig(train_scenes=3000, vae=VAEConfig(steps=4000), cnn=CNNConfig(epochs=16),
+    # the area (picking.ik.area_seed) 91.8-93.0%, two of the three seeds 98.5-99.5%, the third stuck in all 3 restarts;
+    # with ours' latents standardised (meta_latents) one restart per seed suffices (README, picking section)
+    "paper": PickingConfig(restarts=1, train_scenes=3000, vae=VAEConfig(steps=4000), cnn=CNNConfig(epochs=16),
                            train=TrainConfig(epochs=3000, learning_rate=1e-3, end_weight=3.0, schedule="cosine"),
                            end_steps=5),
     # a smoke run of the whole pipeline in a few minutes on 2 cores (1 seed, 600 images, 150 epochs, 40 scenes per
@@ -137,6 +144,28 @@ PRESETS = {
 
 def config_dict(cfg: PickingConfig) -> dict:
     return json.loads(json.dumps(dataclasses.asdict(cfg)))
+
+
+def config_from_dict(values: dict) -> PickingConfig:
+    """:func:`config_dict` inverted: a run's ``config.json`` back as its config. A run written before a setting
+    existed gets the value it ran with (``standardize_latents``: none); an unknown setting is refused."""
+
+    def build(cls, values: dict):
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        if unknown := sorted(set(values) - set(fields)):
+            raise ConfigError(f"unknown {cls.__name__} setting(s) {', '.join(unknown)}: the run was written by "
+                              f"another armfleet version")
+        kw = {}
+        for name, v in values.items():
+            default = fields[name].default
+            if dataclasses.is_dataclass(default):
+                v = build(type(default), v)
+            elif isinstance(default, tuple):
+                v = tuple(v)
+            kw[name] = v
+        return cls(**kw)
+
+    return build(PickingConfig, {"standardize_latents": [], **values})
 
 
 def wilson95(k: int, n: int) -> tuple[float, float]:
@@ -254,6 +283,33 @@ def task_data(cfg: PickingConfig, data: dict, latents: np.ndarray) -> TaskData:
                     ends=ends)
 
 
+def latent_standardizer(fleet_latents: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and spread (6,) of the fleet's training latents (N, 6); a constant component keeps spread 1."""
+    fleet_latents = np.asarray(fleet_latents, np.float64)
+    mean, sd = fleet_latents.mean(axis=0), fleet_latents.std(axis=0)
+    return mean, np.where(sd > 1e-8, sd, 1.0)
+
+
+def meta_latents(cfg: PickingConfig, latents: dict, method: str) -> dict:
+    """The latents (per split: train, eval, demo; (N, 6) each) as ``method``'s meta-learner sees them: for a
+    method in ``cfg.standardize_latents`` every split mapped by the one affine map that standardises the fleet's
+    training latents (the first ``fleet_targets`` training scenes), else unchanged. The no-adaptation decoder and
+    EM keep the CNN's own latents (they are the VAE's latent space).
+
+    Why: the CNN regresses the VAE encoder's means, whose components sit off centre (offsets of -0.8 to 4.8 against
+    spreads of 0.3-1.4 on the previous release's paper run), so 1-4 of a decoder's 8 hidden ReLU units start dead
+    and a meta-training can stay stuck (``benchmarks/picking_dead_units.py``). Measured on that run's data and CNN
+    (``benchmarks/picking_meta_variants.py --variant std``, ours, restart 0 of each of 3 seeds): final training
+    losses 4.12 / 4.50 / 3.98 against 5.08 / 364.9 / 4.43, and 98.5-99.5% of the picks on the +0 and +2 cm
+    grippers against 81-99%. MAML is the other way round, so it keeps the CNN's latents: on this release's paper
+    run with MAML standardised too, its final training losses were 16.0 / 42.8 / 20.2 (5.3-9.6 on raw latents)
+    and it picked 54.5-76% (README, picking section)."""
+    if method not in cfg.standardize_latents:
+        return latents
+    mean, sd = latent_standardizer(latents["train"][:cfg.fleet_targets])
+    return {k: ((np.asarray(v, np.float64) - mean) / sd).astype(np.float32) for k, v in latents.items()}
+
+
 def eval_key(key: jax.Array, gripper: float) -> jax.Array:
     """The adaptation key of one test gripper (m) from the run key: row r of the evaluation (a method) adapts
     with ``fold_in(eval_key(...), r)`` and its seed s with a further ``fold_in(., s)`` (:func:`policy_commands`)."""
@@ -278,12 +334,15 @@ def select_restarts(final_losses, seeds: int, restarts: int) -> np.ndarray:
     return np.arange(seeds) * restarts + np.argmin(losses, axis=1)
 
 
-def meta_train(cfg: PickingConfig, method: str, data: TaskData, key: jax.Array, log=None):
+def meta_train(cfg: PickingConfig, method: str, data: TaskData, key: jax.Array, log=None, keys=None):
     """Stage 4: params of ``method`` with a leading axis of ``cfg.seeds`` training runs, each the best of
     ``cfg.restarts`` restarts by its final training loss (the mean over the last tenth of the epochs), and the
-    final losses of every restart (seeds, restarts). All seeds x restarts trainings run vmapped in one program."""
+    final losses of every restart (seeds, restarts). All seeds x restarts trainings run vmapped in one program.
+    ``keys`` (seeds * restarts,), seed-major: the trainings' keys instead of :func:`restart_keys` of ``key``."""
     n = cfg.seeds * cfg.restarts
-    keys = restart_keys(key, cfg.seeds, cfg.restarts)
+    keys = restart_keys(key, cfg.seeds, cfg.restarts) if keys is None else keys
+    if len(keys) != n:
+        raise ConfigError(f"{len(keys)} training keys for {cfg.seeds} seeds x {cfg.restarts} restarts")
     ids = np.tile(np.arange(cfg.fleet), (n, 1))
     every = max(1, cfg.train.epochs // 5)
     history = []
@@ -414,7 +473,9 @@ class PickingRun:
         return {"policy": self.fp["policy"], "method": method, "train": c["train"], "seeds": c["seeds"],
                 "restarts": c["restarts"], "end_keypoints": c["end_keypoints"],
                 # end_steps only where it is not 1: runs made before the setting existed (S = 1) still resume
-                **({"end_steps": c["end_steps"]} if c["end_steps"] != 1 else {})}
+                **({"end_steps": c["end_steps"]} if c["end_steps"] != 1 else {}),
+                # likewise standardize_latents only where it applies: runs made before it existed resume without it
+                **({"standardize_latents": True} if method in c["standardize_latents"] else {})}
 
     def method(self, method: str, data: dict, latents: dict):
         ck = self.out / "models" / method
@@ -423,11 +484,13 @@ class PickingRun:
         if self._cached(ck, self.method_fp(method)):
             return load_checkpoint(ck, template, kind="picking-meta")
         t = time.perf_counter()
-        params, final = meta_train(self.cfg, method, task_data(self.cfg, data,
-                                                               latents["train"][:self.cfg.fleet_targets]),
+        seen = meta_latents(self.cfg, latents, method)
+        params, final = meta_train(self.cfg, method, task_data(self.cfg, data, seen["train"][:self.cfg.fleet_targets]),
                                    self.key, log=self.log)
+        mean, sd = latent_standardizer(latents["train"][:self.cfg.fleet_targets])
+        about = {"latent_mean": mean.tolist(), "latent_sd": sd.tolist()} if seen is not latents else {}
         save_checkpoint(ck, params, kind="picking-meta", overwrite=True,
-                        config={"method": method, "final_loss_per_restart": final.tolist()})
+                        config={"method": method, "final_loss_per_restart": final.tolist(), **about})
         self._stamp(ck, self.method_fp(method))
         self.log(f"{method} meta-trained, {self.cfg.seeds} seeds x {self.cfg.restarts} restarts, final losses "
                  f"{np.round(final, 3).tolist()} ({time.perf_counter() - t:.0f} s)")
@@ -450,11 +513,13 @@ class PickingRun:
         the demonstration scenes: the 20 sampled policies of every method and seed adapted to the gripper's 5
         demonstrations (the best kept), no adaptation, and the scripted motion."""
         robot = picking_robot(gripper)
-        support, demo_idx = demonstrations(robot, data, latents["demo"])
         key = eval_key(self.key, gripper)
         rows, commands = [], []
+        support, demo_idx = demonstrations(robot, data, latents["demo"])
         for name, params in methods.items():
-            c = policy_commands(self.cfg, name, params, robot, support, latents["eval"],
+            seen = meta_latents(self.cfg, latents, name)
+            shots = support._replace(alpha=jnp.asarray(seen["demo"][demo_idx], jnp.float32))
+            c = policy_commands(self.cfg, name, params, robot, shots, seen["eval"],
                                 jax.random.fold_in(key, len(rows)))
             rows += [(name, s) for s in range(self.cfg.seeds)]
             commands.append(c)
@@ -475,6 +540,21 @@ class PickingRun:
         atomic_write_text(path, json.dumps(result) + "\n", overwrite=True)
         self._stamp(path.with_suffix(""), self._eval_fp(gripper, methods))
         return result
+
+
+def open_run(directory: Path) -> tuple[PickingConfig, dict, dict, dict, dict]:
+    """A picking run's config, data, VAE, CNN and the CNN's latents per split (train, eval, demo; (N, 6) each):
+    what analyses of a run start from (``benchmarks/picking_*.py``). Needs the run's data and sub-policy stages."""
+    directory = Path(directory)
+    if marked_kind(directory) != RUN_KIND or not (directory / "models" / "cnn").exists():
+        raise ConfigError(f"{directory} is not a picking run with a trained sub-policy: give the --out of "
+                          f"armfleet reproduce --experiment picking")
+    cfg = config_from_dict(json.loads((directory / "config.json").read_text()))
+    data = load_data(directory / "data")
+    vae = load_checkpoint(directory / "models" / "vae", init_vae(jax.random.PRNGKey(0), cfg.vae), kind="picking-vae")
+    cnn = load_checkpoint(directory / "models" / "cnn", init_cnn(jax.random.PRNGKey(0)), kind="picking-cnn")
+    latents = {k: np.asarray(predict_latents(cnn, v)) for k, v in data["images"].items()}
+    return cfg, data, vae, cnn, latents
 
 
 def pick_unit(gripper: float, scenes: list[dict], commands: np.ndarray) -> list[list[dict]]:

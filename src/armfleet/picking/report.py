@@ -154,8 +154,11 @@ def write_report(out: Path, results: dict, gripper_label) -> None:
         f"{cfg['restarts']} meta-training restart(s) by its final training loss (selection on the training robots "
         "only). Beyond the paper, meta-training adds a task-space term on the tool pose (the tool point and the last "
         f"joint's origin through the training robot's kinematics, weight {cfg['train']['end_weight']:g}; "
-        f"{cfg['end_keypoints']} keypoint(s) of the last {cfg.get('end_steps', 1)} command(s)), and the controller "
-        "limits the tool point's speed between commands "
+        f"{cfg['end_keypoints']} keypoint(s) of the last {cfg.get('end_steps', 1)} command(s)), "
+        + (f"the meta-learner of {' and '.join(cfg['standardize_latents'])} sees the CNN's latents standardised by "
+           "the fleet's training latents' mean and spread (the other methods and the no-adaptation decoder get "
+           "them as they are), " if cfg.get("standardize_latents") else "")
+        + "and the controller limits the tool point's speed between commands "
         f"to {MAX_TCP_SPEED:g} m/s. Success: the target lifted at least 4 cm and held "
         "by both fingers at the end; a gripper-table force above 15 N (the collision stop) fails the pick.",
         "",
