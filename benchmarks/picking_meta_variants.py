@@ -49,8 +49,11 @@ def main():
         cmds = policy_commands(cfg, "ours", params, robot, support, lat["eval"], key)
         picks = pick_all(g, data["scenes"]["eval"], cmds)
         rates = [100 * np.mean([p["success"] for p in r]) for r in picks]
+        collisions = [100 * np.mean([p["collision"] for p in r]) for r in picks]
+        miss = [100 * np.mean([p["grasp_error"] for p in r]) for r in picks]
         print(name, f"gripper {100 * g:+.0f} cm success per seed", np.round(rates, 1).tolist(),
-              f"mean {np.mean(rates):.1f}", flush=True)
+              f"mean {np.mean(rates):.1f}; collision stops (%)", np.round(collisions, 1).tolist(),
+              "grasp-point error (cm)", np.round(miss, 2).tolist(), flush=True)
 
 
 if __name__ == "__main__":

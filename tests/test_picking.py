@@ -202,6 +202,19 @@ def test_wilson_interval_holds_its_rate_at_the_ends():
         assert wilson95(0, n)[0] == 0.0 and wilson95(n, n)[1] == 1.0
 
 
+def test_success_intervals_stay_inside_zero_and_one():
+    """Per-seed rates of 73, 97 and 96% (MAML at +2 cm on the committed run) have a t interval across the seeds
+    of 57-115%: a rate's interval is reported inside [0, 1], the pooled Wilson one too."""
+    from armfleet.picking.experiment import PRESETS, results_table
+
+    picks = [[{"success": i < k, "grasp_error": 0.01, "collision": False} for i in range(200)]
+             for k in (146, 194, 192)]
+    ev = {"gripper_m": 0.02, "rows": [{"method": "maml", "seed": s, "picks": p} for s, p in enumerate(picks)]}
+    r = results_table(PRESETS["paper"], [ev])["+2 cm"]["maml"]
+    assert 0 <= r["seed_ci95"][0] < r["seed_mean"] < r["seed_ci95"][1] == 1.0
+    assert 0 <= r["wilson95"][0] < r["success"] < r["wilson95"][1] <= 1
+
+
 def test_restart_selection_takes_the_lowest_training_loss_per_seed():
     from armfleet.picking.experiment import restart_keys, select_restarts
 

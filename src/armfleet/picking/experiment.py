@@ -607,7 +607,8 @@ def results_table(cfg: PickingConfig, evals: list[dict]) -> dict:
             pooled = summarize([p for r in rows for p in r["picks"]])
             per_seed = [summarize(r["picks"])["success"] for r in rows]
             mean, lo, hi = mean_ci95(per_seed)
-            g[m] = {**pooled, "per_seed": per_seed, "seed_mean": mean, "seed_ci95": [lo, hi]}
+            # a rate's interval ends inside [0, 1] (the t interval of 3 spread seeds reaches past 1)
+            g[m] = {**pooled, "per_seed": per_seed, "seed_mean": mean, "seed_ci95": [max(0.0, lo), min(1.0, hi)]}
         out[gripper_label(ev["gripper_m"])] = g
     return out
 

@@ -150,9 +150,11 @@ def write_report(out: Path, results: dict, gripper_label) -> None:
         "pose, then a fixed macro closes the gripper and lifts 10 cm. The meta-learners are trained on "
         f"{cfg['fleet']} simulated YuMis (link factors 0.9-1.1, gripper -2 to +3 cm) and adapted from 5 "
         f"demonstrations to the nominal YuMi with a gripper -1, 0, +1, +2 cm longer; {cfg['samples']} sampled "
-        "policies, the one with the lowest support loss kept. Every training seed of a method is the best of "
-        f"{cfg['restarts']} meta-training restart(s) by its final training loss (selection on the training robots "
-        "only). Beyond the paper, meta-training adds a task-space term on the tool pose (the tool point and the last "
+        "policies, the one with the lowest support loss kept. "
+        + ("Every training seed of a method is one meta-training. " if cfg["restarts"] == 1 else
+           f"Every training seed of a method is the best of {cfg['restarts']} meta-training restarts by its final "
+           "training loss (selection on the training robots only). ")
+        + "Beyond the paper, meta-training adds a task-space term on the tool pose (the tool point and the last "
         f"joint's origin through the training robot's kinematics, weight {cfg['train']['end_weight']:g}; "
         f"{cfg['end_keypoints']} keypoint(s) of the last {cfg.get('end_steps', 1)} command(s)), "
         + (f"the meta-learner of {' and '.join(cfg['standardize_latents'])} sees the CNN's latents standardised by "
