@@ -8,7 +8,8 @@ initialisation). The latents are what the run's meta-learners saw (armfleet.pick
 ``--raw``: the CNN's own latents, as the previous release fed them. Measured on the previous release's paper run
 (3 restarts, raw latents): 1-4 dead at initialisation in the nine restarts (the CNN's latents have offsets up to
 4.8 against spreads of 0.3-1.4, and the decoders' first layer is initialised for centred inputs); seed 1's stuck
-restart 6.4 after 60 epochs.
+restart 6.4 after 60 epochs. On this release's committed run (one training per seed): 3 / 3 / 2 with ``--raw``,
+0 / 0 / 0 standardised.
 
 Usage: python benchmarks/picking_dead_units.py --run DIR [--runs 0 1 2] [--epochs 60] [--raw]
 (run index = seed * restarts + restart, restarts as the run's config says)
