@@ -299,11 +299,11 @@ def meta_latents(cfg: PickingConfig, latents: dict, method: str) -> dict:
     Why: the CNN regresses the VAE encoder's means, whose components sit off centre (offsets of -0.8 to 4.8 against
     spreads of 0.3-1.4 on the previous release's paper run), so 1-4 of a decoder's 8 hidden ReLU units start dead
     and a meta-training can stay stuck (``benchmarks/picking_dead_units.py``). Measured on that run's data and CNN
-    (``benchmarks/picking_meta_variants.py --variant std``, ours, restart 0 of each of 3 seeds): final training
-    losses 4.12 / 4.50 / 3.98 against 5.08 / 364.9 / 4.43, and 98.5-99.5% of the picks on the +0 and +2 cm
-    grippers against 81-99%. MAML is the other way round, so it keeps the CNN's latents: on this release's paper
-    run with MAML standardised too, its final training losses were 16.0 / 42.8 / 20.2 (5.3-9.6 on raw latents)
-    and it picked 54.5-76% (README, picking section)."""
+    (``benchmarks/picking_meta_variants.py --variant base``; ours, restart 0's keys of each of 3 seeds): final
+    training losses 4.12 / 4.50 / 3.98 against the run's own restart 0 (raw latents) 5.08 / 364.9 / 4.43, and
+    98.5-99.5% of the picks on the +0 and +2 cm grippers against 81-99%. MAML is the other way round, so it keeps
+    the CNN's latents: on this release's paper run with MAML standardised too, its final training losses were
+    16.0 / 42.8 / 20.2 (5.3-9.6 on raw latents) and it picked 54.5-76% (README, picking section)."""
     if method not in cfg.standardize_latents:
         return latents
     mean, sd = latent_standardizer(latents["train"][:cfg.fleet_targets])
@@ -487,8 +487,10 @@ class PickingRun:
         seen = meta_latents(self.cfg, latents, method)
         params, final = meta_train(self.cfg, method, task_data(self.cfg, data, seen["train"][:self.cfg.fleet_targets]),
                                    self.key, log=self.log)
-        mean, sd = latent_standardizer(latents["train"][:self.cfg.fleet_targets])
-        about = {"latent_mean": mean.tolist(), "latent_sd": sd.tolist()} if seen is not latents else {}
+        about = {}
+        if method in self.cfg.standardize_latents:  # the map meta_latents applied, for whoever reads the model
+            mean, sd = latent_standardizer(latents["train"][:self.cfg.fleet_targets])
+            about = {"latent_mean": mean.tolist(), "latent_sd": sd.tolist()}
         save_checkpoint(ck, params, kind="picking-meta", overwrite=True,
                         config={"method": method, "final_loss_per_restart": final.tolist(), **about})
         self._stamp(ck, self.method_fp(method))
