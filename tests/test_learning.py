@@ -147,7 +147,8 @@ def test_blr_meta_trains_as_ours_then_fits_only_its_ratio_and_noise(tiny_fleet):
     fdata = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), data)
     n_query = query_size(tcfg, fdata)
     keys = jax.random.split(jax.random.PRNGKey(7), 8)  # draws the calibration never saw
-    loss = jax.jit(lambda p, k: _loss(p, k, fdata, jnp.asarray(ids), cfg, tcfg, n_query, calibrating=True))
+    loss = jax.jit(lambda p, k: _loss(p, k, fdata, jnp.asarray(ids), None, None, cfg, tcfg, n_query,
+                                      calibrating=True))  # the unpadded draw, jax.random.choice
     before = np.mean([float(loss(start, k)) for k in keys])
     after = np.mean([float(loss(blr, k)) for k in keys])
     assert after < before
@@ -478,6 +479,56 @@ def test_balanced_draws_give_every_platform_the_same_share():
     np.testing.assert_allclose(p[-20:], 0.25 / 20, rtol=1e-6)
     draws = np.asarray(jax.random.choice(jax.random.PRNGKey(0), 311, (20000,), p=jnp.asarray(p)))
     assert abs(np.mean(draws >= 291) - 0.25) < 0.02  # 0.02: over 6 standard errors of a share from 20,000 draws
+
+
+def test_padded_draws_are_jax_random_choice_bit_for_bit():
+    """The step draws its meta-batch from ids padded to the fleet's size (so every scenario shares one compiled
+    step): for every count and key, the same robots in the same order as jax.random.choice on the unpadded ids,
+    with and without replacement (fewer robots than the meta-batch), in jit with the count traced. Were the
+    padding's sort keys not last or the threefry bits of element i to depend on the length, this would fail."""
+    from armfleet.meta.train import draw_of, draw_robots, padded_ids
+
+    rng = np.random.default_rng(0)
+    width, batch = 400, 8
+    draw = jax.jit(draw_robots, static_argnames=("size", "draw"))
+    for n in (1, 5, 8, 21, 63, 311, 400):
+        ids = rng.choice(1000, n, replace=False)
+        padded, counts = padded_ids(ids[None], width)
+        assert padded.shape == (1, width) and counts.tolist() == [n]
+        for seed in range(20):
+            key = jax.random.fold_in(jax.random.PRNGKey(5), seed)
+            want = jax.random.choice(key, jnp.asarray(ids), (batch,), replace=n < batch)
+            got = draw(key, jnp.asarray(padded[0]), jnp.int32(n), size=batch, draw=draw_of(n, batch))
+            assert np.array_equal(np.asarray(got), np.asarray(want)), (n, seed)
+    with pytest.raises(ConfigError, match="401 training robots do not fit a padding width of 400"):
+        padded_ids(np.zeros((1, 401), int), width)
+
+
+def test_trainings_of_other_sizes_and_lengths_share_one_step_program(tiny_fleet):
+    """Two trainings of ours on 12 and 20 robots, 1 and 3 epochs (a constant rate): one compiled step between
+    them, where the step's shapes once held the number of training robots (one per scenario and method)."""
+    from armfleet.meta.train import train_step_runs
+
+    data = tiny_fleet[3]
+    before = train_step_runs._cache_size()
+    for n, epochs in ((12, 1), (20, 3)):
+        cfg = TrainConfig(epochs=epochs, meta_batch=4, query=10, end_weight=0.0)
+        meta_train_runs(MethodConfig(method="ours"), cfg, data, np.arange(n)[None], keys=jax.random.PRNGKey(1)[None])
+    assert train_step_runs._cache_size() == before + 1
+
+
+def test_normal_draws_equal_jax_random_normal():
+    """Parameter initialisation draws its normals by size class (one compiled program per power of two instead
+    of one per shape): the same bits as jax.random.normal, eagerly and under vmap (as init runs for S runs)."""
+    from armfleet.models.mlp import normal
+
+    keys = jax.random.split(jax.random.PRNGKey(2), 3)
+    for shape in ((1,), (6, 8), (8, 98), (98, 64), (3, 3, 1, 16), (65,)):
+        for k in keys:
+            assert np.array_equal(np.asarray(normal(k, shape)).view(np.uint32),
+                                  np.asarray(jax.random.normal(k, shape)).view(np.uint32)), shape
+        assert np.array_equal(np.asarray(jax.vmap(lambda k: normal(k, shape))(keys)).view(np.uint32),
+                              np.asarray(jax.vmap(lambda k: jax.random.normal(k, shape))(keys)).view(np.uint32))
 
 
 def test_small_spd_solves_match_numpy(x64):

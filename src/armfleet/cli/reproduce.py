@@ -31,11 +31,12 @@ class Reproduce:
     picks from camera images, adapted to four gripper lengths; needs pip install 'armfleet[picking]'); the other
     options below are the reaching experiment's, except --preset, --seed, --seeds, --methods and --overwrite"""
     preset: Literal["quick", "paper", "tiny"] = "quick"
-    """quick: a smoke run of the whole protocol at reduced size (4 x 24 robots, 150 epochs, one training seed; a few
-    minutes on 2 cores; its numbers say nothing about the method); paper: the paper's sizes (400 robots, 200
-    targets, 1000 epochs; 3 training seeds, scenarios a, b, c, d20, the ablation; about 45 min on 2 cores, see
-    results/paper/report.md); with --experiment picking the sizes of armfleet.picking.PICKING_PRESETS (quick a few
-    minutes, paper about 35 on 2 cores; tiny: the tests' toy run, picking only)"""
+    """quick: a smoke run of the whole protocol at reduced size (4 x 24 robots, 150 epochs, one training seed,
+    scenarios a, b, c, d20; about 2 min on 2 cores; its numbers say nothing about the method); paper: the paper's
+    sizes (400 robots, 200 targets, 1000 epochs; 3 training seeds, scenarios a, b, c, d20, the ablation; about 45
+    min on 2 cores, see results/paper/report.md); with --experiment picking the sizes of
+    armfleet.picking.PICKING_PRESETS (quick a few minutes, paper about 35 on 2 cores; tiny: the tests' toy run,
+    picking only)"""
     per_platform: Annotated[int | None, tyro.conf.arg(metavar="INT")] = None
     """override the preset's robots per platform"""
     targets: Annotated[int | None, tyro.conf.arg(metavar="INT")] = None

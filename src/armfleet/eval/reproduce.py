@@ -201,15 +201,18 @@ PRESETS = {
                              scenarios=("a", "b", "c", "d20"), transfer_max_steps=1000, ablation=PAPER_ABLATION,
                              transfer_train=(("learning_rate", 1e-3), ("schedule", "constant")),
                              seeds=3, labels="policy", balance_d=True),
-    # a few minutes on 2 cores: 4 x 24 robots (d20 needs 20 besides the novel ones), 60 targets, 500 extra
-    # reference targets, 150 epochs at meta-batch 8 and learning rate 1e-3, 2 novel robots per platform: a
-    # smoke run of the whole protocol, far too short a training for the paper's numbers
+    # under 2 minutes on 2 cores: 4 x 24 robots (d20 needs 20 besides the novel ones), 60 targets, 500 extra
+    # reference targets, 150 epochs at meta-batch 8 and learning rate 1e-3, 2 novel robots per platform; the
+    # paper preset's scenarios (a, b, c, d20), and as there a budget of its own for the transfer scenarios (300
+    # steps, a fifth of d20's 150 epochs; d20 ours 3.94 -> 9.12 cm, measured): a smoke run of the whole
+    # protocol, far too short a training for the paper's numbers
     "quick": ReproduceConfig(
         data=GenerateConfig(per_platform=24, targets=TargetConfig(count=60)),
         vae=VAEConfig(steps=2000),
         policy=PolicyConfig(iterations=150),
         train=TrainConfig(epochs=150, meta_batch=8, learning_rate=1e-3),
         n_test=2, held_out_goals=50, oracle=OracleConfig(steps=3000, check_every=250), reference_targets=500,
+        scenarios=("a", "b", "c", "d20"), transfer_max_steps=300,
     ),
 }
 

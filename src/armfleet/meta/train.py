@@ -2,7 +2,10 @@
 
 The step samples ``meta_batch`` training robots, then for each one 5 support and ``query`` query trajectories
 among its valid ones, evaluates :func:`armfleet.meta.methods.task_loss` for every task (vmap), averages, and
-applies one Adam update. Shapes never change, so the step compiles once. An epoch is
+applies one Adam update. Shapes never change, so the step compiles once; the training robots' ids are padded to
+the fleet's size (:func:`step_ids`) and the step's static config leaves out the training's length
+(:func:`step_config`), so the trainings of every scenario share one program per method and number of runs, where
+a constant rate and uniform draws let them (measured: the quick preset 146 -> 113 s, the same bits). An epoch is
 ``max(1, n_train // meta_batch)`` steps (the last partial batch is dropped, as the shapes stay fixed).
 """
 
@@ -77,9 +80,21 @@ class TrainConfig:
 
 def optimizer(cfg: TrainConfig, n_train: int) -> optax.GradientTransformation:
     """Adam with ``cfg``'s learning rate and schedule for a training on ``n_train`` robots."""
+    return _optimizer(cfg, schedule_steps(cfg, n_train))
+
+
+def schedule_steps(cfg: TrainConfig, n_train: int) -> int | None:
+    """The step count a training on ``n_train`` robots gives ``cfg``'s learning-rate schedule; None for the
+    constant rate, which needs none (so trainings on different numbers of robots share one step program)."""
+    if cfg.schedule == "constant":
+        return None
+    return epochs_for(cfg, n_train) * max(1, n_train // cfg.meta_batch)
+
+
+def _optimizer(cfg: TrainConfig, total: int | None) -> optax.GradientTransformation:
+    """Adam with ``cfg``'s learning rate and schedule over ``total`` steps (:func:`schedule_steps`)."""
     if cfg.schedule == "constant":
         return optax.adam(cfg.learning_rate)
-    total = epochs_for(cfg, n_train) * max(1, n_train // cfg.meta_batch)
     if cfg.schedule == "tail":
         tail = max(1, total // 10)
         return optax.adam(optax.join_schedules(
@@ -152,16 +167,67 @@ def platform_weights(group: jax.Array) -> jax.Array:
     return p / jnp.sum(p)
 
 
-def _loss(params, key, data: TaskData, ids, method: MethodConfig, cfg: TrainConfig, n_query: int,
-          calibrating: bool = False):
+class Draw(NamedTuple):
+    """How a step draws its meta-batch's robots from ids padded to a common width (:func:`padded_ids`):
+    ``replace`` (fewer robots than the meta-batch) and ``rounds``, the sort rounds ``jax.random.permutation``
+    takes for that many robots. Static: every training with the same Draw shares one step program, whatever
+    its number of robots."""
+
+    replace: bool
+    rounds: int
+
+
+def draw_of(n_train: int, meta_batch: int) -> Draw:
+    """The :class:`Draw` of a training on ``n_train`` robots (the rounds: jax.random's own rule, 3 log n /
+    log(2^32 - 1) rounded up; 1 below 1626 robots)."""
+    rounds = int(np.ceil(3 * np.log(max(1, n_train)) / np.log(np.iinfo(np.uint32).max)))
+    return Draw(replace=n_train < meta_batch, rounds=rounds)
+
+
+def padded_ids(train_ids, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """ids (S, n) -> (ids (S, width) padded with their first id, counts (S,) = n): the form the step takes, so
+    that trainings on different numbers of robots (the scenarios) share one compiled program."""
+    train_ids = np.asarray(train_ids)
+    s, n = train_ids.shape
+    if n > width:
+        raise ConfigError(f"{n} training robots do not fit a padding width of {width}")
+    pad = np.repeat(train_ids[:, :1], width - n, axis=1)
+    return np.concatenate([train_ids, pad], axis=1).astype(np.int32), np.full(s, n, np.int32)
+
+
+def draw_robots(key, ids, count, size: int, draw: Draw):
+    """``jax.random.choice(key, ids[:count], (size,), replace=draw.replace)``, bit for bit, for ids (N,) padded
+    past ``count`` (traced): with replacement ``randint`` below ``count``; without, jax's sort-based permutation
+    (``draw.rounds`` stable sorts by fresh random 32-bit keys) with the padding's keys at their maximum, so that
+    the padding sorts last and the first ``count`` keys are the unpadded draw's (the threefry bits of element i
+    do not depend on the array's length: ``jax_threefry_partitionable``, tested)."""
+    if draw.replace:
+        return ids[jax.random.randint(key, (size,), 0, count)]
+    real = jnp.arange(ids.shape[0]) < count
+    x = ids
+    for _ in range(draw.rounds):
+        key, sub = jax.random.split(key)
+        bits = jnp.where(real, jax.random.bits(sub, ids.shape, jnp.uint32), jnp.uint32(np.iinfo(np.uint32).max))
+        _, x = jax.lax.sort_key_val(bits, x)
+    return x[:size]
+
+
+def _loss(params, key, data: TaskData, ids, count, draw: Draw | None, method: MethodConfig, cfg: TrainConfig,
+          n_query: int, calibrating: bool = False):
+    """The mean task loss of one meta-batch. ids: the training robots, (n,) with ``draw`` None (the meta-batch
+    drawn by ``jax.random.choice``), or (N,) padded past ``count`` with ``draw`` (:func:`draw_robots`)."""
     k_ids, k_tasks, k_lat = jax.random.split(key, 3)
     if cfg.balance_platforms:
         if data.group is None:
             raise ConfigError("balance_platforms needs the robots' platforms in the task data (TaskData.group)")
+        if draw is not None:
+            raise ConfigError("platform-balanced draws take unpadded training ids")
         rids = jax.random.choice(k_ids, ids, (cfg.meta_batch,), replace=ids.shape[0] < cfg.meta_batch,
                                  p=platform_weights(data.group[ids]))
-    else:
+    elif draw is None:
         rids = jax.random.choice(k_ids, ids, (cfg.meta_batch,), replace=ids.shape[0] < cfg.meta_batch)
+    else:
+        rids = draw_robots(k_ids, ids, count, cfg.meta_batch, draw)
     support, query, weight, ends = sample_tasks(data, rids, k_tasks, n_query)
     keys = jax.random.split(k_lat, cfg.meta_batch)
     if cfg.end_weight > 0:
@@ -176,25 +242,44 @@ def _loss(params, key, data: TaskData, ids, method: MethodConfig, cfg: TrainConf
     return jnp.mean(losses)
 
 
-@partial(jax.jit, static_argnames=("method", "cfg", "n_query"), donate_argnums=(0, 1))
-def train_step_runs(params, opt_state, keys, index, data: TaskData, ids, *, method: MethodConfig, cfg: TrainConfig,
-                    n_query: int):
+def step_config(cfg: TrainConfig) -> TrainConfig:
+    """``cfg`` with the fields that only set the number of steps (epochs, max_steps, min_steps) at fixed values:
+    the static config of the step program, so that trainings of other lengths share its compilation (the
+    schedule's step count is :func:`schedule_steps`, a static argument of its own)."""
+    return dataclasses.replace(cfg, epochs=1, max_steps=None, min_steps=None)
+
+
+def step_ids(cfg: TrainConfig, data: TaskData, train_ids):
+    """(ids, counts, draw) the step takes for ``train_ids`` (S, n): padded to the number of robots in ``data``
+    with their :class:`Draw` (:func:`padded_ids`); unpadded, with draw None, where the meta-batch is drawn by
+    platform (``cfg.balance_platforms``: that draw is left as ``jax.random.choice`` makes it)."""
+    train_ids = np.asarray(train_ids)
+    if cfg.balance_platforms:
+        return jnp.asarray(train_ids), jnp.full(train_ids.shape[0], train_ids.shape[1], jnp.int32), None
+    ids, counts = padded_ids(train_ids, data.alpha.shape[0])
+    return jnp.asarray(ids), jnp.asarray(counts), draw_of(train_ids.shape[1], cfg.meta_batch)
+
+
+@partial(jax.jit, static_argnames=("method", "cfg", "n_query", "total", "draw"), donate_argnums=(0, 1))
+def train_step_runs(params, opt_state, keys, index, data: TaskData, ids, counts, *, method: MethodConfig,
+                    cfg: TrainConfig, n_query: int, total: int | None, draw: Draw | None):
     """One meta-training step of S independent runs (vmapped): params, opt_state, the runs' keys (S,), the step
     ``index`` (its key is ``fold_in(key, index)``, inside the program: one dispatch per step, and the same bits as
-    folding outside), ids (S, n_train) -> (params, opt_state, losses (S,)). data and ids are arguments, not
-    constants, so every training of the same shapes shares one compilation."""
+    folding outside), ids (S, N) and counts (S,) (:func:`step_ids`) -> (params, opt_state, losses (S,)). ``total``:
+    the schedule's steps (:func:`schedule_steps`). data, ids and counts are arguments, not constants, so every
+    training of the same method, step config (:func:`step_config`), schedule and draw shares one compilation."""
     keys = jax.vmap(lambda k: jax.random.fold_in(k, index))(keys)
 
-    def one(p, s, k, i):
-        loss, grads = jax.value_and_grad(_loss)(p, k, data, i, method, cfg, n_query)
-        updates, s = optimizer(cfg, ids.shape[-1]).update(grads, s, p)
+    def one(p, s, k, i, c):
+        loss, grads = jax.value_and_grad(_loss)(p, k, data, i, c, draw, method, cfg, n_query)
+        updates, s = _optimizer(cfg, total).update(grads, s, p)
         return optax.apply_updates(p, updates), s, loss
 
     if keys.shape[0] == 1:  # one run: skip the vmap, whose batching of the sampling costs about 25% here
         squeeze = lambda tree: jax.tree_util.tree_map(lambda a: a[0], tree)  # noqa: E731
-        out = one(squeeze(params), squeeze(opt_state), keys[0], ids[0])
+        out = one(squeeze(params), squeeze(opt_state), keys[0], ids[0], counts[0])
         return jax.tree_util.tree_map(lambda a: a[None], out)
-    return jax.vmap(one)(params, opt_state, keys, ids)
+    return jax.vmap(one)(params, opt_state, keys, ids, counts)
 
 
 def make_step(method: MethodConfig, cfg: TrainConfig, data: TaskData, train_ids, *, keys: jax.Array):
@@ -202,15 +287,17 @@ def make_step(method: MethodConfig, cfg: TrainConfig, data: TaskData, train_ids,
     ``step(state, key_index) -> (state, losses)``: exactly what :func:`meta_train_runs` executes."""
     data = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), data)
     n_query = query_size(cfg, data)
+    n_train = np.asarray(train_ids).shape[-1]
     k_init = jax.vmap(lambda k: jax.random.split(k)[0])(keys)
     k_run = jax.vmap(lambda k: jax.random.split(k)[1])(keys)
     params = jax.vmap(lambda k: init(k, method))(k_init)  # eagerly: a jitted init draws other bits
-    opt_state = jax.vmap(optimizer(cfg, np.asarray(train_ids).shape[-1]).init)(params)
-    ids = jnp.asarray(np.asarray(train_ids))
+    opt_state = jax.vmap(optimizer(cfg, n_train).init)(params)
+    ids, counts, draw = step_ids(cfg, data, train_ids)
+    static = {"method": method, "cfg": step_config(cfg), "n_query": n_query, "total": schedule_steps(cfg, n_train),
+              "draw": draw}
 
     def step(state, i):
-        params, opt_state, loss = train_step_runs(*state, k_run, np.uint32(i), data, ids, method=method, cfg=cfg,
-                                                  n_query=n_query)
+        params, opt_state, loss = train_step_runs(*state, k_run, np.uint32(i), data, ids, counts, **static)
         return (params, opt_state), loss
 
     return (params, opt_state), step
@@ -236,20 +323,21 @@ class CalibrationConfig:
             raise ConfigError(f"calibration learning_rate {self.learning_rate} must be a number in (0, 1)")
 
 
-@partial(jax.jit, static_argnames=("method", "cfg", "n_query", "cal"))
-def calibrate_runs(params, keys, data: TaskData, ids, *, method: MethodConfig, cfg: TrainConfig, n_query: int,
-                   cal: CalibrationConfig = CalibrationConfig()):
+@partial(jax.jit, static_argnames=("method", "cfg", "n_query", "draw", "cal"))
+def calibrate_runs(params, keys, data: TaskData, ids, counts, *, method: MethodConfig, cfg: TrainConfig,
+                   n_query: int, draw: Draw | None, cal: CalibrationConfig = CalibrationConfig()):
     """Fit ``REGISTRY[method.method].calibrated`` of S trained runs (params with a leading axis S, keys (S,),
-    ids (S, n_train)) on their training robots, every other parameter fixed: the loss of
-    :func:`armfleet.meta.methods.task_loss` with ``calibrating=True``. Returns the params."""
+    ids (S, N) and counts (S,) of their training robots, :func:`step_ids`) on those robots, every other
+    parameter fixed: the loss of :func:`armfleet.meta.methods.task_loss` with ``calibrating=True``. Returns the
+    params."""
     names = REGISTRY[method.method].calibrated
     opt = optax.adam(cal.learning_rate)
 
-    def one(p, k, i):
+    def one(p, k, i, count):
         fixed = {n: jax.lax.stop_gradient(v) for n, v in p.items() if n not in names}
 
         def loss(c, kk):
-            return _loss({**fixed, **c}, kk, data, i, method, cfg, n_query, calibrating=True)
+            return _loss({**fixed, **c}, kk, data, i, count, draw, method, cfg, n_query, calibrating=True)
 
         def body(carry, j):
             c, s = carry
@@ -261,7 +349,7 @@ def calibrate_runs(params, keys, data: TaskData, ids, *, method: MethodConfig, c
         c, _ = jax.lax.scan(body, (c0, opt.init(c0)), jnp.arange(cal.steps, dtype=jnp.uint32))[0]
         return {**p, **c}
 
-    return jax.vmap(one)(params, keys, ids)
+    return jax.vmap(one)(params, keys, ids, counts)
 
 
 class Resume:
@@ -345,8 +433,9 @@ def _calibrated(method: MethodConfig, cfg: TrainConfig, data: TaskData, train_id
         return params
     fdata = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), data)
     k_run = jax.vmap(lambda k: jax.random.split(k)[1])(keys)
-    return calibrate_runs(params, k_run, fdata, jnp.asarray(train_ids), method=method, cfg=cfg,
-                          n_query=query_size(cfg, fdata))
+    ids, counts, draw = step_ids(cfg, fdata, train_ids)
+    return calibrate_runs(params, k_run, fdata, ids, counts, method=method, cfg=step_config(cfg),
+                          n_query=query_size(cfg, fdata), draw=draw)
 
 
 def meta_train(method: MethodConfig, cfg: TrainConfig, data: TaskData, train_ids, *, key: jax.Array,

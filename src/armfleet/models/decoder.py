@@ -10,6 +10,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from armfleet.models.mlp import normal
+
 ALPHA_DIM = 6
 HIDDEN = 8
 STEPS, JOINTS = 14, 7
@@ -47,8 +49,8 @@ def decode(phi: jax.Array, alpha: jax.Array) -> jax.Array:
 def init_decoder(key: jax.Array, in_dim: int = ALPHA_DIM) -> jax.Array:
     """A He-initialised flat parameter vector."""
     k1, k2 = jax.random.split(key)
-    w1 = jax.random.normal(k1, (in_dim, HIDDEN)) * jnp.sqrt(2.0 / in_dim)
-    w2 = jax.random.normal(k2, (HIDDEN, OUT)) * jnp.sqrt(2.0 / HIDDEN) * 0.5
+    w1 = normal(k1, (in_dim, HIDDEN)) * jnp.sqrt(2.0 / in_dim)
+    w2 = normal(k2, (HIDDEN, OUT)) * jnp.sqrt(2.0 / HIDDEN) * 0.5
     return jnp.concatenate([w1.ravel(), jnp.zeros(HIDDEN), w2.ravel(), jnp.zeros(OUT)])
 
 

@@ -2,15 +2,28 @@
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
+
+
+def normal(key: jax.Array, shape: tuple[int, ...]) -> jax.Array:
+    """``jax.random.normal(key, shape)`` (float32), bit for bit, drawn as a flat vector of the next power of two
+    (at least 64) elements and cut to ``shape``. Drawn eagerly, as parameter initialisation is, every shape is
+    one more compiled program (about 0.25 s each, 20 or more in a run); this way a size class is one. The bits
+    are the same because threefry's element i does not depend on the array's length
+    (``jax_threefry_partitionable``, JAX's default; tested)."""
+    n = math.prod(shape)
+    width = max(64, 1 << max(0, n - 1).bit_length())
+    return jax.random.normal(key, (width,))[:n].reshape(shape)
 
 
 def init_mlp(key: jax.Array, sizes: tuple[int, ...], *, scale: float = 1.0) -> list[dict]:
     """He-initialised layers ``sizes[0] -> ... -> sizes[-1]``: a list of {"w": (in, out), "b": (out,)}."""
     layers = []
     for k, (n_in, n_out) in zip(jax.random.split(key, len(sizes) - 1), zip(sizes[:-1], sizes[1:])):
-        w = jax.random.normal(k, (n_in, n_out)) * jnp.sqrt(2.0 / n_in) * scale
+        w = normal(k, (n_in, n_out)) * jnp.sqrt(2.0 / n_in) * scale
         layers.append({"w": w, "b": jnp.zeros(n_out)})
     return layers
 

@@ -24,6 +24,7 @@ import optax
 
 from armfleet.errors import ConfigError
 from armfleet.models.decoder import ALPHA_DIM
+from armfleet.models.mlp import normal
 
 CHANNELS = (64, 32, 32, 1)
 STRIDES = (2, 2, 1, 1)
@@ -53,12 +54,12 @@ def init_cnn(key: jax.Array) -> dict:
     keys = jax.random.split(key, len(CHANNELS) + len(DENSE))
     convs, c_in = [], 3
     for k, c in zip(keys, CHANNELS):
-        w = jax.random.normal(k, (KERNEL, KERNEL, c_in, c)) * np.sqrt(2.0 / (KERNEL * KERNEL * c_in))
+        w = normal(k, (KERNEL, KERNEL, c_in, c)) * np.sqrt(2.0 / (KERNEL * KERNEL * c_in))
         convs.append({"w": w, "b": jnp.zeros(c)})
         c_in = c
     dense = []
     for k, (a, b) in zip(keys[len(CHANNELS):], zip(DENSE[:-1], DENSE[1:])):
-        dense.append({"w": jax.random.normal(k, (a, b)) * np.sqrt(2.0 / a), "b": jnp.zeros(b)})
+        dense.append({"w": normal(k, (a, b)) * np.sqrt(2.0 / a), "b": jnp.zeros(b)})
     dense[-1]["w"] = dense[-1]["w"] * 0.1
     return {"convs": convs, "dense": dense, "log_std": jnp.full(ALPHA_DIM, -2.0),
             "out_mean": jnp.zeros(ALPHA_DIM), "out_std": jnp.ones(ALPHA_DIM)}
