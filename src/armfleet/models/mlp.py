@@ -9,10 +9,10 @@ import jax.numpy as jnp
 
 
 def normal(key: jax.Array, shape: tuple[int, ...]) -> jax.Array:
-    """``jax.random.normal(key, shape)`` (float32), bit for bit, drawn as a flat vector of the next power of two
-    (at least 64) elements and cut to ``shape``. Drawn eagerly, as parameter initialisation is, every shape is
-    one more compiled program (about 0.25 s each, 20 or more in a run); this way a size class is one. The bits
-    are the same because threefry's element i does not depend on the array's length
+    """``jax.random.normal(key, shape)`` (the default float dtype), bit for bit, drawn as a flat vector of the
+    next power of two (at least 64) elements and cut to ``shape``. Drawn eagerly, as parameter initialisation is,
+    every shape is one more compiled program (about 0.25 s each, 20 or more in a run); this way a size class is
+    one. The bits are the same because threefry's element i does not depend on the array's length
     (``jax_threefry_partitionable``, JAX's default; tested)."""
     n = math.prod(shape)
     width = max(64, 1 << max(0, n - 1).bit_length())
