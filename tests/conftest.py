@@ -127,11 +127,14 @@ def pytest_collection_modifyitems(config, items):
     """Under pytest-xdist (``-n 2 --dist loadgroup``), every test of the shared CLI-trained model runs in one
     worker, so that the session fixture is built once. (Grouping the pipeline tests of test_ray and test_reproduce
     in the other worker as well was slower, measured: 611 s against 521 s.) The :data:`LONGEST_FIRST` tests go to
-    the front (none of them uses a module-scoped fixture, so no module's fixtures are built twice)."""
+    the front (none of them uses a module-scoped fixture, so no module's fixtures are built twice), then that
+    group, so that it does not start last (measured: 521 s against 562 s with it in collection order)."""
     for item in items:
         if "trained_model" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.xdist_group("trained_model"))
-    items.sort(key=lambda item: not item.nodeid.endswith(LONGEST_FIRST))  # stable: the rest keep their order
+    # stable: the rest keep their order; the shared model's group next, so that no long group starts last
+    items.sort(key=lambda item: (not item.nodeid.endswith(LONGEST_FIRST),
+                                 "trained_model" not in getattr(item, "fixturenames", ())))
 
 
 def pytest_unconfigure(config):
