@@ -128,7 +128,8 @@ def pytest_collection_modifyitems(config, items):
     worker, so that the session fixture is built once. (Grouping the pipeline tests of test_ray and test_reproduce
     in the other worker as well was slower, measured: 611 s against 521 s.) The :data:`LONGEST_FIRST` tests go to
     the front (none of them uses a module-scoped fixture, so no module's fixtures are built twice), then that
-    group, so that it does not start last (measured: 521 s against 562 s with it in collection order)."""
+    group, so that it does not start last (measured: 521 s against 562 s with it in collection order in this
+    venv, but 552 against 558 s in .ci/run's fresh one: inside the noise)."""
     for item in items:
         if "trained_model" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.xdist_group("trained_model"))
