@@ -204,7 +204,7 @@ PRESETS = {
     # under 2 minutes on 2 cores: 4 x 24 robots (d20 needs 20 besides the novel ones), 60 targets, 500 extra
     # reference targets, 150 epochs at meta-batch 8 and learning rate 1e-3, 2 novel robots per platform; the
     # paper preset's scenarios (a, b, c, d20), and as there a budget of its own for the transfer scenarios (300
-    # steps, a fifth of d20's 150 epochs; d20 ours 3.94 -> 9.12 cm, measured): a smoke run of the whole
+    # steps, a fifth of d20's 150 epochs; d20 ours 3.94 -> 9.12 cm on its one seed): a smoke run of the whole
     # protocol, far too short a training for the paper's numbers
     "quick": ReproduceConfig(
         data=GenerateConfig(per_platform=24, targets=TargetConfig(count=60)),
