@@ -1,7 +1,9 @@
 """blr's 90% predictive region, built several ways, on the trained models of a finished paper-preset run (nothing is
-retrained): the README's "blr's region" experiment. For each training seed and novel robot of the scenario, as in
-the run: ours' adapted decoder is the prior, the ratio is blr's own (:func:`armfleet.meta.methods.blr_task_ratio`),
-the point policy is the posterior mean, and 20 posterior draws give the region. Printed, means over robots and
+retrained): the README's "blr's region" experiment of the previous release, blr's posterior *before* its task-space
+step (:func:`armfleet.meta.methods.blr_task_space`; benchmarks/blr_task_space.py measures blr with it). For each
+training seed and novel robot of the scenario: ours' adapted decoder is the prior, the ratio is blr's own
+(:func:`armfleet.meta.methods.blr_task_ratio`), the point policy is the posterior mean, and 20 posterior draws give
+the region. Printed, means over robots and
 seeds:
 
 * the posterior mean's error on the run's held-out goals (cm);
@@ -30,8 +32,7 @@ from armfleet.eval.metrics import chi2_3_90, coverage90, executed_ends
 from armfleet.meta.methods import (RATIO_FLOOR, RATIO_STEP, RATIO_STEPS, MethodConfig, _ours_adapt, _task_log_noise,
                                    blr_loo_miss, blr_loo_noise_scale, blr_posterior, blr_sample, blr_task_ratio,
                                    nominal_miss, predict_many)
-from armfleet.robots.ik import robot_id
-from paper_run import blr_models, open_blr_run
+from paper_run import adaptations, open_blr_run
 
 MCFG = MethodConfig(method="blr")
 K = 5
@@ -98,25 +99,19 @@ def main():
     args = parser.parse_args()
     run, cfg, split_list, ids = open_blr_run(args.run, args.scenario)
     rows = []
-    for seed in range(cfg.seeds):
-        key, params = blr_models(run, args.run, args.scenario, seed, ids, MCFG)
-        for s, split in enumerate(split_list):
-            p = jax.tree_util.tree_map(lambda a: a[s], params)
-            for r in split.test:
-                sup = run.support(r, seed)
-                k = jax.random.fold_in(jax.random.fold_in(key, 30), robot_id(run.ds.robots[r]))
-                phi, _ = _ours_adapt(p, sup, jax.random.split(k)[0], MCFG)
-                log_ratio = blr_task_ratio(p, phi, sup)
-                theta = blr_posterior(phi, sup, log_ratio)[0]
-                error = run._errors_cm(r, predict_many(p, theta[None], run.goal_alpha, MCFG))[0]
-                nested = np.asarray(nested_misses(p, phi, sup), np.float64)
-                ends = executed_ends(run.ds.robots[r], predict_many(p, draws(p, sup, k, args.noise), run.goal_alpha,
-                                                                    MCFG))
-                spread = np.sqrt(np.mean(np.sum((ends - ends.mean(axis=0)) ** 2, axis=-1)))
-                widened, alone = region_cover(ends, run.goals, float(np.mean(nested ** 2)) / 3)
-                rows.append((error, 100 * float(blr_loo_miss(phi, sup, log_ratio)), 100 * nested.mean(),
-                             100 * np.sqrt(np.mean(nested ** 2)), 100 * spread, coverage90(ends, run.goals), widened,
-                             alone))
+    for seed, r, p, sup, k in adaptations(run, args.run, args.scenario, split_list, ids, MCFG, cfg.seeds):
+        phi, _ = _ours_adapt(p, sup, jax.random.split(k)[0], MCFG)
+        log_ratio = blr_task_ratio(p, phi, sup)
+        theta = blr_posterior(phi, sup, log_ratio)[0]
+        error = run._errors_cm(r, predict_many(p, theta[None], run.goal_alpha, MCFG))[0]
+        nested = np.asarray(nested_misses(p, phi, sup), np.float64)
+        ends = executed_ends(run.ds.robots[r], predict_many(p, draws(p, sup, k, args.noise), run.goal_alpha,
+                                                            MCFG))
+        spread = np.sqrt(np.mean(np.sum((ends - ends.mean(axis=0)) ** 2, axis=-1)))
+        widened, alone = region_cover(ends, run.goals, float(np.mean(nested ** 2)) / 3)
+        rows.append((error, 100 * float(blr_loo_miss(phi, sup, log_ratio)), 100 * nested.mean(),
+                     100 * np.sqrt(np.mean(nested ** 2)), 100 * spread, coverage90(ends, run.goals), widened,
+                     alone))
     m = np.mean(np.array(rows, np.float64), axis=0)
     print(f"scenario {args.scenario}, draws' noise {args.noise}, {len(rows)} robot x seed adaptations:")
     print(f"  posterior mean's error {m[0]:.2f} cm; leave-one-out miss {m[1]:.2f} cm, nested {m[2]:.2f} "

@@ -34,3 +34,17 @@ def blr_models(run, path: str, scenario: str, seed: int, ids, mcfg):
     keys = jax.vmap(lambda s: jax.random.fold_in(jax.random.fold_in(key, 20), s))(jnp.arange(len(ids)))
     params, _ = _load_runs(unit_result_path(path, (scenario, "blr", seed)).parent / "model", mcfg, keys)
     return key, params
+
+
+def adaptations(run, path: str, scenario: str, split_list, ids, mcfg, seeds: int):
+    """(seed, robot index r, that split's trained parameters, r's support set, r's adaptation key) for every training
+    seed below ``seeds`` and novel robot of the scenario, as the run's evaluation takes them."""
+    from armfleet.robots.ik import robot_id
+
+    for seed in range(seeds):
+        key, params = blr_models(run, path, scenario, seed, ids, mcfg)
+        for s, split in enumerate(split_list):
+            p = jax.tree_util.tree_map(lambda a: a[s], params)
+            for r in split.test:
+                yield seed, r, p, run.support(r, seed), jax.random.fold_in(jax.random.fold_in(key, 30),
+                                                                           robot_id(run.ds.robots[r]))

@@ -559,3 +559,87 @@ def test_epochs_for_meets_min_steps_and_max_steps_wins():
     assert epochs_for(TrainConfig(min_steps=6000, max_steps=1000), 291) == 111  # the cap wins
     with pytest.raises(ConfigError, match="min_steps 0 must be"):
         TrainConfig(min_steps=0)
+
+
+def _task_space_case(noise_m=0.0, m=200):
+    """A decoder whose last waypoint's outputs are perturbed from a 'true' one (the prior is off), and workspace
+    goals that the true decoder reaches on the Panda's description, optionally with Gaussian noise (m)."""
+    from armfleet.meta import Workspace
+    from armfleet.robots.kinematics import tool_points
+    from armfleet.robots.platforms import load
+
+    nominal = _nominal64(load("panda"))
+    true = init_decoder(jax.random.PRNGKey(21)).astype(jnp.float64)
+    prior = true.at[-98 * 9:].add(0.05 * jax.random.normal(jax.random.PRNGKey(22), (98 * 9,), jnp.float64))
+    alpha = jax.random.normal(jax.random.PRNGKey(23), (m, 6), jnp.float64)
+    goals = tool_points(nominal.kin, decode(true, alpha)[:, -7:] * nominal.half + nominal.home)
+    goals = goals + noise_m * jax.random.normal(jax.random.PRNGKey(24), goals.shape, jnp.float64)
+    g = 1e-2 * jnp.eye(9, dtype=jnp.float64)  # a weak prior on the last layer
+    log_noise = jnp.full(98, -4.0, jnp.float64)
+    return nominal, prior, Workspace(goals, alpha), g, log_noise
+
+
+def _task_space_objective(w_last, prior, g, log_noise, nominal, workspace, noise):
+    """The negative log posterior of blr_task_space, written out independently: the prior's quadratic form
+    column by column, and the workspace goals' squared misses through the description's float64 FK."""
+    from armfleet.models.decoder import unflatten
+    from armfleet.robots.kinematics import tool_points
+
+    w1, b1, w2, b2 = unflatten(prior)
+    w0 = jnp.concatenate([w2, b2[None]], 0)[:, -7:]
+    h = jax.nn.relu(workspace.alpha @ w1 + b1)
+    h = jnp.concatenate([h, jnp.ones((h.shape[0], 1))], axis=1)
+    d = w_last - w0
+    quad = sum(d[:, j] @ g @ d[:, j] * jnp.exp(-log_noise[91 + j]) for j in range(7))
+    reach = tool_points(nominal.kin, (h @ w_last) * nominal.half + nominal.home)
+    return 0.5 * quad + 0.5 * jnp.sum((workspace.goals - reach) ** 2) / noise**2
+
+
+def test_blr_task_space_step_is_the_posterior_mode_and_reaches_the_workspace(x64):
+    """blr_task_space's Gauss-Newton result is a stationary point of the negative log posterior written out
+    independently (its gradient, by jax.grad, is a millionth of the prior's), it reaches the workspace goals far
+    better than the prior it started from, and it leaves the decoder's other 91 outputs and first layer as they
+    were."""
+    from armfleet.meta import blr_task_space
+    from armfleet.models.decoder import unflatten
+    from armfleet.robots.kinematics import tool_points
+
+    nominal, prior, ws, g, log_noise = _task_space_case()
+    theta, lam, s2 = blr_task_space(prior, g, log_noise, nominal, ws, noise=3e-3, iters=8)
+    last = lambda t: jnp.concatenate([unflatten(t)[2], unflatten(t)[3][None]], 0)[:, -7:]  # noqa: E731
+    grad = jax.grad(_task_space_objective)
+    g_mode = np.linalg.norm(grad(last(theta), prior, g, log_noise, nominal, ws, 3e-3))
+    g_prior = np.linalg.norm(grad(last(prior), prior, g, log_noise, nominal, ws, 3e-3))
+    assert g_mode < 1e-6 * g_prior
+    miss = lambda t: np.linalg.norm(  # noqa: E731
+        tool_points(nominal.kin, decode(t, ws.alpha)[:, -7:] * nominal.half + nominal.home) - ws.goals, axis=-1)
+    assert miss(theta).mean() < 0.01 * miss(prior).mean()
+    np.testing.assert_array_equal(np.asarray(decode(theta, ws.alpha))[:, :91],
+                                  np.asarray(decode(prior, ws.alpha))[:, :91])
+    np.testing.assert_array_equal(np.asarray(theta[:56]), np.asarray(prior[:56]))
+    assert lam.shape == (63, 63) and float(s2) < 1e-8  # the true decoder is in the model: nothing left to explain
+    np.testing.assert_allclose(lam, lam.T, atol=1e-6 * float(jnp.abs(lam).max()))
+
+
+def test_blr_task_space_noise_estimate_finds_the_goals_noise(x64):
+    """Where the workspace goals carry Gaussian noise of 2 mm per coordinate, the step's leftover variance
+    s_hat^2 (the part of blr's predictive region its draws do not carry) estimates it: within 15% of (2 mm)^2
+    for 3 x 200 coordinates less 63 fitted parameters (the estimate's standard error there is about 6%)."""
+    from armfleet.meta import blr_task_space
+
+    nominal, prior, ws, g, log_noise = _task_space_case(noise_m=2e-3)
+    _, _, s2 = blr_task_space(prior, g, log_noise, nominal, ws, noise=2e-3, iters=8)
+    assert float(s2) == pytest.approx(4e-6, rel=0.15)
+
+
+def test_coverage_region_widened_by_the_methods_end_noise():
+    """coverage90's ``noise``: samples that agree with each other 1 cm from every goal cover none of them; with
+    a predicted variance per coordinate of (1 cm)^2 the 90% region (radius 2.5 sigma) covers every goal, and
+    with (0.3 cm)^2 (radius 0.75 cm) none."""
+    from armfleet.eval import coverage90
+
+    goals = np.zeros((50, 3))
+    ends = np.tile([0.01, 0.0, 0.0], (20, 50, 1)) + 1e-5 * np.random.default_rng(0).normal(size=(20, 50, 3))
+    assert coverage90(ends, goals) == 0.0
+    assert coverage90(ends, goals, 1e-4) == 1.0
+    assert coverage90(ends, goals, 0.003**2) == 0.0

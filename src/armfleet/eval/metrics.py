@@ -34,20 +34,22 @@ def chi2_3_90() -> float:
     return float(stats.chi2.ppf(0.9, 3))
 
 
-def coverage90(ends, goals) -> float | None:
+def coverage90(ends, goals, noise: float = 0.0) -> float | None:
     """Share of the goals that lie inside the method's 90% predictive region of where its tool ends.
 
     ``ends`` (S, G, 3): the executed end positions of S sampled policies for goals (G, 3). The region for goal g
     is the 90% ellipsoid of the Gaussian fitted to the S end positions (mean, sample covariance):
     (g - mu)^T Sigma^-1 (g - mu) <= chi2_3(0.9). A calibrated method covers about 90% of the goals; one whose
     samples agree with each other but miss covers few. None for fewer than 4 samples (one solution, no spread).
+    ``noise`` (m^2): the variance per coordinate that the method predicts beyond its samples' spread
+    (:func:`armfleet.meta.methods.end_noise`), added to Sigma as noise I.
     """
     ends = np.asarray(ends, dtype=np.float64)
     if ends.shape[0] < 4:
         return None
     mu = ends.mean(axis=0)
     d = ends - mu
-    cov = np.einsum("sgi,sgj->gij", d, d) / (ends.shape[0] - 1) + 1e-12 * np.eye(3)
+    cov = np.einsum("sgi,sgj->gij", d, d) / (ends.shape[0] - 1) + (float(noise) + 1e-12) * np.eye(3)
     e = np.asarray(goals, dtype=np.float64) - mu
     m2 = np.einsum("gi,gij,gj->g", e, np.linalg.inv(cov), e)
     return float(np.mean(m2 <= chi2_3_90()))

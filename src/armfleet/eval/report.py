@@ -145,9 +145,9 @@ def _protocol(cfg: dict) -> str:
         parts.append(f"the meta-training loss of every method adds a task-space term (weight {train['end_weight']:g}): "
                      "the squared miss of each query trajectory's end position through the training robot's forward "
                      "kinematics, in units of 1 cm; adaptation to a novel robot still uses only its 5 "
-                     "demonstrations (blr, beyond the paper, also the platform's nominal description, as calibrated "
-                     "IK does, to choose its prior's strength; `ours-paper` in the ablation is the paper's loss "
-                     "alone)")
+                     "demonstrations (blr, beyond the paper, also the platform's nominal description calibrated to "
+                     "them, as calibrated IK uses it, to choose its prior's strength and for its task-space step; "
+                     "`ours-paper` in the ablation is the paper's loss alone)")
     if cfg.get("labels") == "policy":
         parts.append("the meta-learners' trajectories are labelled with alpha' = pi(end position), the latents "
                      "the decoders are driven by at run time, instead of the encoder's (Sec. IV-D; "
@@ -190,7 +190,8 @@ def coverage_section(results: dict) -> list[str]:
     md = ["## Calibration of the uncertainty", "",
           "Share of the held-out goals of the novel robots that lie inside the method's 90% predictive region: the "
           "90% ellipsoid of a Gaussian fitted to the executed end positions of its 20 sampled policies (blr: its "
-          "20 posterior draws; over robots and training seeds). A calibrated method covers about 90%; a method "
+          "20 posterior draws, the Gaussian widened by the variance its task-space step leaves unexplained at the "
+          "workspace goals; over robots and training seeds). A calibrated method covers about 90%; a method "
           "whose samples agree with each other but miss the goal covers few, and its spread says nothing about its "
           "error. MAML and the references give one solution and no region.", "",
           "| method | " + " | ".join(scenarios) + " |", "|---|" + "---|" * len(scenarios)]
@@ -255,7 +256,10 @@ def write_report(out: Path, results: dict, raw: dict) -> None:
            "paper: ours followed by the exact Bayesian posterior of the decoder's last layer given the 5 "
            "demonstrations, its prior-to-noise ratio and noise scales fitted on the training robots, the ratio then "
            "lowered for each novel robot where its demonstrations, left out one at a time, are reached better "
-           "through the platform's nominal description), whose policy "
+           "through the platform's nominal description with its 8 link scales calibrated to the demonstrations' "
+           "end positions (as calibrated IK calibrates them); then a task-space step: the last waypoint's outputs "
+           "refitted, by Gauss-Newton from that posterior as the prior, to reach 200 workspace goals (none of "
+           "the held-out ones) through that calibrated description), whose policy "
            "is the posterior mean (its interval: over the training seeds) and whose 20 posterior draws give its "
            "predictive region (the calibration section). The lowest mean of the meta-learners is in bold.", "",
            "No adaptation drives every robot with the reference robot's own decoder (the nominal YuMi's), so it is "

@@ -42,8 +42,8 @@ from armfleet.eval.scenarios import SCENARIOS, labels, splits, stack_train_ids
 from armfleet.provenance import code_commit
 from armfleet.io import atomic_write_text, is_resumable, output_lock, read_json, start_resumable
 from armfleet.meta import (METHODS, PAPER_METHODS, REGISTRY, EndTarget, MethodConfig, Nominal, OracleConfig, Resume,
-                           Support, TrainConfig, adapt_policies, decode_many, encode_task, init, meta_train_runs,
-                           predict_many, task_data, train_oracle)
+                           Support, TrainConfig, Workspace, adapt_policies, decode_many, encode_task, end_noise, init,
+                           meta_train_runs, predict_many, task_data, train_oracle)
 from armfleet.models import VAEConfig, train_vae
 from armfleet.policy import PolicyConfig
 from armfleet.policy.adapted import save_model
@@ -103,6 +103,9 @@ PAPER_ABLATION = ("ours-paper", "ours-encoder-labels", "ours-3000-steps", "ours-
 RUN_KIND = "reproduce-run"
 #: named stream of the training seeds: seed k > 0 uses fold_in(run key, SEED_STREAM + k)
 SEED_STREAM = 1000
+#: blr's workspace goals (:class:`armfleet.meta.Workspace`, its task-space step): this many, drawn over the
+#: workspace box with the run key's stream WORKSPACE_STREAM (never the held-out goals, stream 12)
+WORKSPACE_GOALS, WORKSPACE_STREAM = 200, 50
 
 
 @dataclasses.dataclass(frozen=True)
@@ -279,6 +282,10 @@ class Run:
         self.goals = sample_targets(TargetConfig(count=self.cfg.held_out_goals, center=tuple(box[0]),
                                                  half_extents=tuple(box[1])), key=jax.random.fold_in(self.key, 12))
         self.goal_alpha = goal_latents(self.policy, self.goals, box)
+        spots = sample_targets(TargetConfig(count=WORKSPACE_GOALS, center=tuple(box[0]), half_extents=tuple(box[1])),
+                               key=jax.random.fold_in(self.key, WORKSPACE_STREAM))
+        self.workspace = Workspace(jnp.asarray(spots, jnp.float32),
+                                   jnp.asarray(goal_latents(self.policy, spots, box), jnp.float32))
         self.labels = labels(self.ds.robots, self.cfg.n_test)
 
     def _box(self):
@@ -298,14 +305,15 @@ class Run:
     def support(self, r: int, seed: int = 0, labels: str | None = None) -> Support:
         """The 5 demonstrations of test robot r (:meth:`support_indices`) as the meta-learners take them, with the
         robot's description as its user would have it: its platform's nominal one (never its true link lengths)
-        with its own joint limits, as calibrated IK uses it."""
+        with its own joint limits, its 8 link scales calibrated to the demonstrations' end positions as calibrated
+        IK calibrates them (``calibrate_scales``), and the run's workspace goals (blr's task-space step)."""
         pick = self.support_indices(r, seed)
         data = self.data_by_labels[labels or self.cfg.labels]
         robot = self.ds.robots[r]
-        nominal = Nominal.of(dataclasses.replace(load(robot.platform), lower=robot.lower, upper=robot.upper,
-                                                 home=robot.home))
+        described = dataclasses.replace(load(robot.platform), lower=robot.lower, upper=robot.upper, home=robot.home)
+        cal = calibrate_scales(described, self.ds.trajectories[r, pick, -1], self.ds.end_positions[r, pick])
         return Support(jnp.asarray(data.alpha[r, pick], jnp.float32), jnp.asarray(data.tau[r, pick], jnp.float32),
-                       nominal)
+                       Nominal.of(cal.robot), self.workspace)
 
     def protocol(self, method: str):
         """(MethodConfig, TrainConfig, labels) of a grid method: a registry method under the run's protocol, or
@@ -417,7 +425,8 @@ class Run:
                 result["per_robot"][self.labels[r]] = {
                     "per_policy_cm": self._errors_cm(r, policies),
                     "best_support_cm": self._errors_cm(r, best)[0],
-                    "coverage90": coverage90(executed_ends(self.ds.robots[r], traj), self.goals),
+                    "coverage90": coverage90(executed_ends(self.ds.robots[r], traj), self.goals,
+                                             end_noise(p, sup, k, mcfg)),
                     "demo_cm": self._demo_cm(r, p, states, sup, mcfg, seed),
                     "joint_rms_deg": self._joint_rms_deg(r, p, states, mcfg, seed, labels),
                 }

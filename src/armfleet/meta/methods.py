@@ -37,6 +37,7 @@ decodes with (theta, or z for VERSA).
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax
@@ -99,13 +100,26 @@ class Nominal(NamedTuple):
         return cls(kin, jnp.asarray(home, jnp.float32), jnp.asarray(half, jnp.float32))
 
 
+class Workspace(NamedTuple):
+    """Where a new robot will be asked to reach: goals (M, 3) m drawn over the model's workspace box, and their
+    action latents alpha (M, 6) = the sub-policy's mean pi(goal), the first stage of every rollout. blr's
+    task-space step (:func:`blr_task_space`) asks the adapted decoder to reach them through the robot's
+    description. No held-out goal is among them: they are drawn with a key of their own."""
+
+    goals: jax.Array
+    alpha: jax.Array
+
+
 class Support(NamedTuple):
     """alpha (K, 6), tau (K, 98): K demonstrations of one robot; ``nominal``: the robot's description where
-    the adaptation has one (a new robot, :class:`Nominal`; None for the training robots' tasks)."""
+    the adaptation has one (a new robot, :class:`Nominal`; None for the training robots' tasks); ``workspace``:
+    goals the robot will be asked to reach (:class:`Workspace`), where the adaptation may use the description
+    there (blr's task-space step; None: no such step)."""
 
     alpha: jax.Array
     tau: jax.Array
     nominal: Nominal | None = None
+    workspace: Workspace | None = None
 
 
 class EndTarget(NamedTuple):
@@ -435,26 +449,145 @@ def blr_task_ratio(params, phi, support: Support):
     return grid[jnp.argmin(miss)]
 
 
-def _blr_adapt(params, support, key, cfg):
-    """The posterior mean given z ~ q(z | support) (the key's first half, as in :func:`_blr_sample`), the prior
-    centred at ours' adapted decoder, at the task's ratio (:func:`blr_task_ratio`)."""
-    k_z, _ = jax.random.split(key)
-    phi, kl = _ours_adapt(params, support, k_z, cfg)
-    theta, _ = blr_posterior(phi, support, blr_task_ratio(params, phi, support))
-    return theta, kl
+#: blr's task-space step (:func:`blr_task_space`): the noise scale (m) of its task-space observations and its
+#: Gauss-Newton iterations. 3 mm: the step's mean error moved by 0.02 cm between 2 and 5 mm (scenario b, one
+#: training seed; the README's reaching section), so the value is not a fit to the test robots
+TASK_NOISE, TASK_ITERS = 3e-3, 5
+#: the last waypoint's 7 outputs of the decoder's 98, which the task-space step refits
+_LAST = slice(OUT - 7, OUT)
 
 
-def _blr_sample(params, support, key, cfg):
-    """A sampled policy: z ~ q(z | support) and ours' step, then the decoder ~ the exact posterior given both."""
-    k_z, k_w = jax.random.split(key)
-    phi, kl = _ours_adapt(params, support, k_z, cfg)
+def _last_layer(theta):
+    """(W1, b1, W (9, 98) = [W2; b2]) of a flat decoder theta (938,)."""
+    from armfleet.models.decoder import unflatten
+
+    w1, b1, w2, b2 = unflatten(theta)
+    return w1, b1, jnp.concatenate([w2, b2[None]], axis=0)
+
+
+def _with_last_layer(w1, b1, w):
+    return jnp.concatenate([w1.ravel(), b1, w[:-1].ravel(), w[-1]])
+
+
+@functools.partial(jax.jit, static_argnames=("iters",))  # one program, where the adaptation around it runs eagerly
+def blr_task_space(theta, g, log_noise, nominal: Nominal, workspace: Workspace, noise: float = TASK_NOISE,
+                   iters: int = TASK_ITERS):
+    """blr's task-space step (beyond the paper): the posterior of the last waypoint's outputs given, besides the
+    demonstrations, that the robot's description says where each workspace goal is.
+
+    Model. The last waypoint's 7 normalised outputs are y(alpha) = h(alpha) W_L, W_L (9 x 7) the last 7 columns
+    of the last layer, vec(W_L) = w (63,) ordered (feature i, joint j). Prior: the posterior of
+    :func:`blr_posterior`, column j ~ N(M_j, sigma_j^2 G^{-1}), so w ~ N(w0, P0^{-1}) with P0 = G (x) diag(1 /
+    sigma^2). Observations: for each workspace goal x_m with latent alpha_m,
+
+        x_m = FK(home + half * y(alpha_m)) + e_m,      e_m ~ N(0, s^2 I_3),
+
+    FK the tool point of the description (``nominal``, calibrated to the demonstrations' measured end positions
+    where the caller has them). FK is not linear, so the posterior mode is found by Gauss-Newton: linearised at
+    the current w, FK(q(w + dw)) ~ FK(q(w)) + A_m dw with A_m = h_m (x) (J_m diag(half)) (3 x 63), J_m the
+    description's Jacobian, and each iteration solves
+
+        (P0 + sum_m A_m^T A_m / s^2) w' = P0 w0 + sum_m A_m^T (x_m - FK(q(w)) + A_m w) / s^2.
+
+    The Laplace posterior is N(w*, Lambda^{-1}), Lambda the left-hand side at w*. The other 91 outputs keep
+    :func:`blr_posterior`'s. Returns the decoder theta' (938,) with W_L = w*, Lambda (63, 63), and the
+    task-space noise variance that the fit leaves per coordinate, s_hat^2 = sum_m |x_m - FK(q(w*))|^2 /
+    (3M - 63) (m^2): the part of the predictive region that the draws of W do not carry (8 features of alpha
+    cannot fit every goal), so the end position's 90% region is the draws' spread plus s_hat^2 I
+    (:func:`end_noise`)."""
+    from armfleet.robots.kinematics import tool_points
+
+    w1, b1, w = _last_layer(theta)
+    n_feat, n_joint = w.shape[0], OUT - _LAST.start
+    h = _features(w1, b1, workspace.alpha)  # (M, 9)
+    p0 = jnp.kron(g, jnp.diag(jnp.exp(-log_noise[_LAST])))  # (63, 63)
+    w0 = w[:, _LAST].reshape(-1)
+
+    def fk(y):
+        return tool_points(nominal.kin, y * nominal.half + nominal.home)
+
+    def linearised(x):
+        y = h @ x.reshape(n_feat, n_joint)  # (M, 7)
+        jac = jax.vmap(jax.jacfwd(fk))(y)  # (M, 3, 7): d tool / d normalised output
+        a = jax.vmap(lambda h_m, j_m: jnp.kron(h_m[None], j_m))(h, jac).reshape(-1, n_feat * n_joint)
+        return a, (workspace.goals - fk(y)).reshape(-1)
+
+    def iteration(_, x):
+        a, r = linearised(x)
+        return _scaled_solve(p0 + a.T @ a / noise ** 2, p0 @ w0 + a.T @ (r + a @ x) / noise ** 2)
+
+    x = jax.lax.fori_loop(0, iters, iteration, w0)  # one compiled iteration (the 63 x 63 solve is unrolled)
+    a, r = linearised(x)
+    lam = p0 + a.T @ a / noise ** 2
+    s2 = jnp.sum(r ** 2) / (r.shape[0] - x.shape[0])
+    return _with_last_layer(w1, b1, w.at[:, _LAST].set(x.reshape(n_feat, n_joint))), lam, s2
+
+
+def _scaled_solve(lam, b):
+    """x with lam x = b, lam (n, n) symmetric positive definite, by Cholesky of D lam D, D = diag(lam)^(-1/2):
+    lam's diagonal spans orders of magnitude (a weak prior beside goals of 3 mm noise), which float32's Cholesky
+    of lam itself does not survive (measured: NaN on a robot of scenario c)."""
+    d = jax.lax.rsqrt(jnp.diagonal(lam))
+    return d * spd_solve(lam * d[:, None] * d[None], (b * d)[:, None])[:, 0]
+
+
+def _scaled_cholesky_draw(lam, eps):
+    """A draw (n,) of N(0, lam^{-1}) from standard normals eps (n,), through the scaled Cholesky of
+    :func:`_scaled_solve`: D lam D = L L^T gives lam^{-1} = D L^{-T} L^{-1} D."""
+    d = jax.lax.rsqrt(jnp.diagonal(lam))
+    return d * solve_upper(cholesky(lam * d[:, None] * d[None]).T, eps[:, None])[:, 0]
+
+
+def _task_space(support: Support) -> bool:
+    return support.workspace is not None and support.nominal is not None
+
+
+def _blr_new_robot(params, support, key, cfg):
+    """ours' adaptation with z ~ q(z | support) (the key), then blr's posterior: (theta, G, log noise (98,))."""
+    phi, kl = _ours_adapt(params, support, key, cfg)
     log_ratio = blr_task_ratio(params, phi, support)
     theta, g = blr_posterior(phi, support, log_ratio)
     if support.nominal is None:
         log_noise = _task_log_noise(params, theta, support)
     else:  # a new robot: the ratio and the noise scale both from the demonstrations left out one at a time
         log_noise = params["log_noise"] + jnp.log(blr_loo_noise_scale(phi, support, log_ratio, params["log_noise"]))
-    return blr_sample(theta, g, log_noise, k_w), kl
+    return theta, g, log_noise, kl
+
+
+def _blr_adapt(params, support, key, cfg):
+    """The posterior mean given z ~ q(z | support) (the key's first half, as in :func:`_blr_sample`), the prior
+    centred at ours' adapted decoder, at the task's ratio (:func:`blr_task_ratio`); then, where the support set
+    carries the description and a workspace, the task-space step's mode (:func:`blr_task_space`)."""
+    k_z, _ = jax.random.split(key)
+    theta, g, log_noise, kl = _blr_new_robot(params, support, k_z, cfg)
+    if _task_space(support):
+        theta = blr_task_space(theta, g, log_noise, support.nominal, support.workspace)[0]
+    return theta, kl
+
+
+def _blr_sample(params, support, key, cfg):
+    """A sampled policy: z ~ q(z | support) and ours' step, then the decoder ~ the exact posterior given both
+    (and, with the task-space step, its last waypoint's outputs ~ that step's Laplace posterior)."""
+    k_z, k_w = jax.random.split(key)
+    theta, g, log_noise, kl = _blr_new_robot(params, support, k_z, cfg)
+    if not _task_space(support):
+        return blr_sample(theta, g, log_noise, k_w), kl
+    k_w, k_l = jax.random.split(k_w)
+    theta, lam, _ = blr_task_space(theta, g, log_noise, support.nominal, support.workspace)
+    w1, b1, w = _last_layer(blr_sample(theta, g, log_noise, k_w))
+    _, _, mode = _last_layer(theta)
+    dx = _scaled_cholesky_draw(lam, jax.random.normal(k_l, (lam.shape[0],), theta.dtype))  # cov. Lambda^{-1}
+    return _with_last_layer(w1, b1, w.at[:, _LAST].set(mode[:, _LAST] + dx.reshape(mode.shape[0], -1))), kl
+
+
+def _blr_end_noise(params, support, key, cfg):
+    """The task-space noise variance s_hat^2 (m^2) of :func:`blr_task_space` at the posterior mean, 0 without the
+    step."""
+    if not _task_space(support):
+        return jnp.zeros((), jnp.float32)
+    k_z, _ = jax.random.split(key)
+    theta, g, log_noise, _ = _blr_new_robot(params, support, k_z, cfg)
+    return blr_task_space(theta, g, log_noise, support.nominal, support.workspace)[2]
 
 
 def _task_log_noise(params, theta, support):
@@ -488,7 +621,10 @@ class Method(NamedTuple):
     mean), and the ``sample`` draws only give its predictive region (their end positions' spread);
     ``trained_as``: another method whose meta-training this one's is, bit for bit (the same init bits for the
     shared parameters, loss and keys; its own parameters are the calibrated ones, constant until calibration),
-    so a run of both trains once (:func:`armfleet.meta.train.meta_train_runs`' ``trained``)."""
+    so a run of both trains once (:func:`armfleet.meta.train.meta_train_runs`' ``trained``);
+    ``end_noise(params, support, key, cfg) -> m^2``: the variance per coordinate of the end position that the
+    method predicts beyond its draws' spread (default: none; blr with its task-space step: what that step's fit
+    leaves, :func:`blr_task_space`)."""
 
     init: object
     adapt: object
@@ -501,6 +637,7 @@ class Method(NamedTuple):
     calibrated: tuple[str, ...] = ()
     point: bool = False
     trained_as: str | None = None
+    end_noise: object = None
 
 
 #: the registry of meta-learners: the paper's four, and ``blr`` (beyond the paper: ours, then a closed-form
@@ -512,7 +649,8 @@ REGISTRY: dict[str, Method] = {
     "avi": Method(_avi_init, _generated, _decoder_predict, task_latent=True, single_solution=False),
     "blr": Method(_blr_init, _blr_adapt, _decoder_predict, task_latent=True, single_solution=False,
                   sample=_blr_sample, aux_loss=_blr_aux, train_adapt=_ours_adapt,
-                  calibrated=("log_ratio", "log_noise"), point=True, trained_as="ours"),
+                  calibrated=("log_ratio", "log_noise"), point=True, trained_as="ours",
+                  end_noise=_blr_end_noise),
 }
 
 
@@ -574,6 +712,14 @@ def adapt_samples(params: dict, support: Support, key: jax.Array, cfg: MethodCon
     return states, losses
 
 
+def end_noise(params: dict, support: Support, key: jax.Array, cfg: MethodConfig) -> float:
+    """The variance (m^2, per coordinate) of the end position beyond the spread of the method's draws, for the
+    key ``adapt`` takes (:attr:`Method.end_noise`; 0 where the method has none): the predictive region of the
+    end position is the draws' Gaussian widened by it (:func:`armfleet.eval.metrics.coverage90`)."""
+    fn = REGISTRY[cfg.method].end_noise
+    return 0.0 if fn is None else float(fn(params, support, key, cfg))
+
+
 def adapt_policies(params: dict, support: Support, key: jax.Array, cfg: MethodConfig, n: int = 20):
     """The adapted policies (P, ...) with their support losses (P,), and the draws (n, ...) whose spread is the
     model's own uncertainty: for most methods both are the n sampled states of :func:`adapt_samples`; for a
@@ -590,4 +736,4 @@ __all__ = ["EndTarget", "END_SCALE", "end_loss",
            "inner_step",
            "predict", "predict_many", "support_loss", "task_loss", "trajectory_loss", "REGISTRY", "Method",
            "blr_loo_miss", "blr_loo_noise_scale", "blr_noise_scale", "blr_posterior", "blr_predictive_nll",
-           "blr_sample", "blr_task_ratio", "decode_many", "Nominal"]
+           "blr_sample", "blr_task_ratio", "blr_task_space", "decode_many", "end_noise", "Nominal", "Workspace"]
