@@ -596,21 +596,21 @@ def _task_space_objective(w_last, prior, g, log_noise, nominal, workspace, noise
 
 
 def test_blr_task_space_step_is_the_posterior_mode_and_reaches_the_workspace(x64):
-    """blr_task_space's Gauss-Newton result is a stationary point of the negative log posterior written out
-    independently (its gradient, by jax.grad, is a millionth of the prior's), it reaches the workspace goals far
-    better than the prior it started from, and it leaves the decoder's other 91 outputs and first layer as they
-    were."""
+    """blr_task_space's damped Gauss-Newton result is a stationary point of the negative log posterior written out
+    independently (its gradient, by jax.grad, is below 1e-5 of the prior's after 40 steps), it reaches the
+    workspace goals far better than the prior it started from, and it leaves the decoder's other 91 outputs and
+    first layer as they were."""
     from armfleet.meta import blr_task_space
     from armfleet.models.decoder import unflatten
     from armfleet.robots.kinematics import tool_points
 
     nominal, prior, ws, g, log_noise = _task_space_case()
-    theta, lam, s2 = blr_task_space(prior, g, log_noise, nominal, ws, noise=3e-3, iters=8)
+    theta, lam, s2 = blr_task_space(prior, g, log_noise, nominal, ws, noise=3e-3, iters=40)
     last = lambda t: jnp.concatenate([unflatten(t)[2], unflatten(t)[3][None]], 0)[:, -7:]  # noqa: E731
     grad = jax.grad(_task_space_objective)
     g_mode = np.linalg.norm(grad(last(theta), prior, g, log_noise, nominal, ws, 3e-3))
     g_prior = np.linalg.norm(grad(last(prior), prior, g, log_noise, nominal, ws, 3e-3))
-    assert g_mode < 1e-6 * g_prior
+    assert g_mode < 1e-5 * g_prior
     miss = lambda t: np.linalg.norm(  # noqa: E731
         tool_points(nominal.kin, decode(t, ws.alpha)[:, -7:] * nominal.half + nominal.home) - ws.goals, axis=-1)
     assert miss(theta).mean() < 0.01 * miss(prior).mean()

@@ -453,6 +453,8 @@ def blr_task_ratio(params, phi, support: Support):
 #: Gauss-Newton iterations. 3 mm: the step's mean error moved by 0.02 cm between 2 and 5 mm (scenario b, one
 #: training seed; the README's reaching section), so the value is not a fit to the test robots
 TASK_NOISE, TASK_ITERS = 3e-3, 5
+#: the task-space step's relative damping mu (:func:`blr_task_space`)
+DAMPING = 1e-3
 #: the last waypoint's 7 outputs of the decoder's 98, which the task-space step refits
 _LAST = slice(OUT - 7, OUT)
 
@@ -489,7 +491,11 @@ def blr_task_space(theta, g, log_noise, nominal: Nominal, workspace: Workspace, 
 
         (P0 + sum_m A_m^T A_m / s^2) w' = P0 w0 + sum_m A_m^T (x_m - FK(q(w)) + A_m w) / s^2.
 
-    The Laplace posterior is N(w*, Lambda^{-1}), Lambda the left-hand side at w*. The other 91 outputs keep
+    Each step is damped (Levenberg-Marquardt: Lambda + mu diag(Lambda) on the left, the gradient on the right,
+    mu = DAMPING), which leaves the fixed point, the posterior mode w*, as it is and keeps float32's Cholesky of a
+    system whose scaled condition reaches 1e6 finite (measured: undamped, NaN on robots of scenario c). The
+    Laplace posterior is N(w*, Lambda^{-1}), Lambda the left-hand side at w* (drawn from through the same
+    scaling with a relative jitter of DAMPING, the draws' covariance (Lambda + mu diag(Lambda))^{-1}). The other 91 outputs keep
     :func:`blr_posterior`'s. Returns the decoder theta' (938,) with W_L = w*, Lambda (63, 63), and the
     task-space noise variance that the fit leaves per coordinate, s_hat^2 = sum_m |x_m - FK(q(w*))|^2 /
     (3M - 63) (m^2): the part of the predictive region that the draws of W do not carry (8 features of alpha
@@ -512,9 +518,11 @@ def blr_task_space(theta, g, log_noise, nominal: Nominal, workspace: Workspace, 
         a = jax.vmap(lambda h_m, j_m: jnp.kron(h_m[None], j_m))(h, jac).reshape(-1, n_feat * n_joint)
         return a, (workspace.goals - fk(y)).reshape(-1)
 
-    def iteration(_, x):
+    def iteration(_, x):  # Levenberg-Marquardt: the Gauss-Newton step, damped by DAMPING diag(Lambda)
         a, r = linearised(x)
-        return _scaled_solve(p0 + a.T @ a / noise ** 2, p0 @ w0 + a.T @ (r + a @ x) / noise ** 2)
+        lam = p0 + a.T @ a / noise ** 2
+        grad = p0 @ (x - w0) - a.T @ r / noise ** 2
+        return x - _scaled_solve(lam + DAMPING * jnp.diag(jnp.diagonal(lam)), grad)
 
     x = jax.lax.fori_loop(0, iters, iteration, w0)  # one compiled iteration (the 63 x 63 solve is unrolled)
     a, r = linearised(x)
@@ -532,8 +540,9 @@ def _scaled_solve(lam, b):
 
 
 def _scaled_cholesky_draw(lam, eps):
-    """A draw (n,) of N(0, lam^{-1}) from standard normals eps (n,), through the scaled Cholesky of
-    :func:`_scaled_solve`: D lam D = L L^T gives lam^{-1} = D L^{-T} L^{-1} D."""
+    """A draw (n,) of N(0, lam'^{-1}), lam' = lam + DAMPING diag(lam), from standard normals eps (n,), through the
+    scaled Cholesky of :func:`_scaled_solve`: D lam' D = L L^T gives lam'^{-1} = D L^{-T} L^{-1} D."""
+    lam = lam + DAMPING * jnp.diag(jnp.diagonal(lam))
     d = jax.lax.rsqrt(jnp.diagonal(lam))
     return d * solve_upper(cholesky(lam * d[:, None] * d[None]).T, eps[:, None])[:, 0]
 
