@@ -495,8 +495,8 @@ def blr_task_space(theta, g, log_noise, nominal: Nominal, workspace: Workspace, 
     mu = DAMPING), which leaves the fixed point, the posterior mode w*, as it is and keeps float32's Cholesky of a
     system whose scaled condition reaches 1e6 finite (measured: undamped, NaN on robots of scenario c). The
     Laplace posterior is N(w*, Lambda^{-1}), Lambda the left-hand side at w* (drawn from through the same
-    scaling with a relative jitter of DAMPING, the draws' covariance (Lambda + mu diag(Lambda))^{-1}). The other 91 outputs keep
-    :func:`blr_posterior`'s. Returns the decoder theta' (938,) with W_L = w*, Lambda (63, 63), and the
+    scaling with a relative jitter of DAMPING, the draws' covariance (Lambda + mu diag(Lambda))^{-1}). The other
+    91 outputs keep :func:`blr_posterior`'s. Returns the decoder theta' (938,) with W_L = w*, Lambda (63, 63), and the
     task-space noise variance that the fit leaves per coordinate, s_hat^2 = sum_m |x_m - FK(q(w*))|^2 /
     (3M - 63) (m^2): the part of the predictive region that the draws of W do not carry (8 features of alpha
     cannot fit every goal), so the end position's 90% region is the draws' spread plus s_hat^2 I
