@@ -539,6 +539,7 @@ def _scaled_solve(lam, b):
     return d * spd_solve(lam * d[:, None] * d[None], (b * d)[:, None])[:, 0]
 
 
+@jax.jit  # one program: eagerly, the unrolled 63-step Cholesky was thousands of small compilations per process
 def _scaled_cholesky_draw(lam, eps):
     """A draw (n,) of N(0, lam'^{-1}), lam' = lam + DAMPING diag(lam), from standard normals eps (n,), through the
     scaled Cholesky of :func:`_scaled_solve`: D lam' D = L L^T gives lam'^{-1} = D L^{-T} L^{-1} D."""
