@@ -40,7 +40,8 @@ def test_inner_gradient_matches_finite_differences(x64):
     for i in range(5):
         v = jax.random.normal(jax.random.PRNGKey(10 + i), phi.shape, jnp.float64)
         h = 1e-6
-        fd = (trajectory_loss(phi + h * v, *support) - trajectory_loss(phi - h * v, *support)) / (2 * h)
+        loss = partial(trajectory_loss, alpha=support.alpha, tau=support.tau)
+        fd = (loss(phi + h * v) - loss(phi - h * v)) / (2 * h)
         assert float(jnp.dot(grad, v)) == pytest.approx(float(fd), rel=1e-6, abs=1e-9)
 
 

@@ -19,7 +19,10 @@ log-likelihood of the 938-parameter decoder, up to a constant).
   of the query (:func:`blr_predictive_nll`). Adapting to a new robot whose description the support set carries
   (``Support.nominal``), the ratio is lowered from the calibrated one where the demonstrations, left out one at
   a time, are reached better (:func:`blr_task_ratio`), and the draws' noise scale is the left-out residuals'
-  (:func:`blr_loo_noise_scale`). Its policy is the posterior mean (``Method.point``); its 20 draws
+  (:func:`blr_loo_noise_scale`). Where the support set also carries workspace goals (``Support.workspace``),
+  a task-space step follows: the last waypoint's outputs refitted, by damped Gauss-Newton from that posterior as
+  the prior, to reach the goals through the description (:func:`blr_task_space`); its leftover variance widens
+  the predictive region (``Method.end_noise``). Its policy is the posterior mean (``Method.point``); its 20 draws
   from the posterior give the predictive region. Measured (scenario b, 2-3 training seeds; the README's
   reaching section): meta-training through the posterior instead, the prior at the generated weights (this method's
   first form) or at the stepped ones, gave 3.8-4.3 cm where ours gave 1.2.
@@ -450,8 +453,8 @@ def blr_task_ratio(params, phi, support: Support):
 
 
 #: blr's task-space step (:func:`blr_task_space`): the noise scale (m) of its task-space observations and its
-#: Gauss-Newton iterations. 3 mm: the step's mean error moved by 0.02 cm between 2 and 5 mm (scenario b, one
-#: training seed; the README's reaching section), so the value is not a fit to the test robots
+#: Gauss-Newton iterations. 3 mm: the step's mean error was 0.45 / 0.46 / 0.49 cm at 2 / 3 / 5 mm (scenario b,
+#: 3 training seeds, benchmarks/blr_task_space.py), so the value is not a fit to the test robots
 TASK_NOISE, TASK_ITERS = 3e-3, 5
 #: the task-space step's relative damping mu (:func:`blr_task_space`)
 DAMPING = 1e-3
