@@ -29,6 +29,18 @@ def _environment(_):
     return {name: os.environ.get(name) for name in WORKER_ENV}
 
 
+def _after(directory, i, needs):
+    """Unit i: fails unless unit ``needs`` wrote its file first (None: needs nothing); the first unit is slow."""
+    from pathlib import Path
+
+    if needs is not None and not (Path(directory) / f"{needs}.done").exists():
+        raise RuntimeError(f"unit {i} started before unit {needs} ended")
+    if i == 0:
+        time.sleep(1.0)
+    (Path(directory) / f"{i}.done").write_text("")
+    return i
+
+
 def _dies_on_one(x):
     if x == 1:
         os._exit(1)  # the worker process dies (as under the OOM killer or kill -9)
@@ -44,6 +56,29 @@ def test_every_unit_is_handed_over_and_one_that_raises_is_named():
     assert seen == {0: 0, 1: 10, 3: 30, 4: 40}  # every other unit finished and was handed over
     # the workers run with the Ray workers' environment: one XLA/BLAS thread each
     assert all(env == WORKER_ENV for _, env in executor.map(_environment, [(0,), (1,)]))
+
+
+def test_schedule_waits_for_dependencies_and_starts_a_cold_group_once():
+    from armfleet.executors.base import Schedule
+
+    s = Schedule(6, after=[None, None, None, 0, None, None], group=["a", "a", "b", "c", "a", "d"])
+    assert s.next() == 0  # the first in order
+    assert s.next() == 2  # 1 and 4 share group a, running and not yet compiled: another group first
+    assert s.next() == 5  # 3 waits for 0; only group a's and d's units are left
+    assert s.next() == 1  # nothing else can start: a second unit of the cold group rather than an idle worker
+    assert s.next() == 4 and s.next() is None  # 3 waits for 0
+    s.end(0)
+    assert s.next() == 3 and s.next() is None
+    with pytest.raises(ConfigError, match="unit 1 waits for unit 1: a unit can only wait for an earlier one"):
+        Schedule(2, after=[None, 1])
+
+
+@pytest.mark.parametrize("name", ["local", "processes"])
+def test_a_unit_starts_only_after_the_one_it_waits_for(tmp_path, name):
+    executor = make_executor(ExecutorConfig(name=name, **({"workers": 2} if name == "processes" else {})))
+    after = [None, 0, None, 1]
+    results = dict(executor.map(_after, [(str(tmp_path), i, a) for i, a in enumerate(after)], after=after))
+    assert results == {0: 0, 1: 1, 2: 2, 3: 3}
 
 
 def test_a_worker_that_dies_is_reported_as_lost():

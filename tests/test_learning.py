@@ -644,3 +644,24 @@ def test_coverage_region_widened_by_the_methods_end_noise():
     assert coverage90(ends, goals) == 0.0
     assert coverage90(ends, goals, 1e-4) == 1.0
     assert coverage90(ends, goals, 0.003**2) == 0.0
+
+
+def test_consistent_latents_are_the_brute_force_nearest_reference_bit_for_bit():
+    # the k-d tree's choice is the brute-force argmin's over all references (the lower index on an exact tie),
+    # and the match distance the same float64 bits: the meta-learners' labels do not depend on the search
+    from armfleet.meta import consistent_latents
+    from armfleet.models.vae import encode, init_vae
+
+    rng = np.random.default_rng(0)
+    ref_ends = rng.uniform(-0.3, 0.3, (300, 3))
+    ref_ends[7] = ref_ends[3]  # two references at one point: the brute force takes index 3
+    ends = np.concatenate([rng.uniform(-0.4, 0.4, (400, 3)), ref_ends[[3, 10]], ref_ends[[5]] + 1e-12])
+    vae = init_vae(jax.random.PRNGKey(0))
+    ref_tau = rng.uniform(-1, 1, (300, 98)).astype(np.float32)
+    alpha, dist = consistent_latents(ends.reshape(-1, 1, 3), ref_ends, ref_tau, vae)
+    d2 = ((ends[:, None] - ref_ends[None]) ** 2).sum(-1)
+    nearest = np.argmin(d2, axis=1)
+    assert nearest[400] == 3
+    ref_alpha = np.asarray(encode(vae, jnp.asarray(ref_tau))[0])
+    assert alpha.shape == (403, 1, 6) and np.array_equal(alpha[:, 0], ref_alpha[nearest])
+    assert np.array_equal(dist[:, 0], np.sqrt(d2[np.arange(403), nearest])) and dist[400, 0] == 0.0

@@ -438,7 +438,7 @@ class Run:
     def _trained_as(self, scenario: str, seed: int, mcfg: MethodConfig, tcfg, labels: str, split_list, keys):
         """(params, curve) of the finished training of ``REGISTRY[mcfg.method].trained_as`` in the same scenario,
         seed and protocol (the very training this method's would be), or None where there is none: the driver
-        runs such units after the others (:func:`grid_waves`), so a run of ours and blr trains once."""
+        starts such a unit once that one has ended (:func:`grid_schedule`), so a run of ours and blr trains once."""
         base = REGISTRY[mcfg.method].trained_as
         if base is None:
             return None
@@ -569,12 +569,18 @@ def unit_result_path(out: str | Path, unit: tuple) -> Path:
     return Path(out) / "units" / scenario / method / f"seed-{seed}" / "eval.json"
 
 
-def grid_waves(units: list[tuple], methods) -> list[list[tuple]]:
-    """The grid's units in the order they can run: first every unit that trains itself, then those of a method
-    trained as another one of the run (``Method.trained_as``: blr as ours), which reuse its finished training."""
-    later = [u for u in units if len(u) == 3 and u[1] in REGISTRY and REGISTRY[u[1]].trained_as in methods]
-    first = [u for u in units if u not in later]
-    return [w for w in (first, later) if w]
+def grid_schedule(units: list[tuple], methods) -> tuple[list[int | None], list[tuple]]:
+    """How the grid's units start (:class:`armfleet.executors.base.Schedule`): ``after``, the unit each waits
+    for, where a method is trained as another one of the run (``Method.trained_as``: blr as ours) whose unit is
+    among ``units``: it reuses that finished training, so it starts when that unit has ended; and ``group``, the
+    unit's compiled programs, (scenario, method) (the reference units are groups of their own)."""
+    index = {u: i for i, u in enumerate(units)}
+    after, group = [], []
+    for u in units:
+        base = REGISTRY[u[1]].trained_as if len(u) == 3 and u[1] in REGISTRY else None
+        after.append(index.get((u[0], base, u[2])) if base in methods else None)
+        group.append(u[:2])
+    return after, group
 
 
 def run_unit(out: str, cfg: ReproduceConfig, token: str, unit: tuple) -> dict:
@@ -634,11 +640,11 @@ def _reproduce(run: Run, cfg: ReproduceConfig, preset: str, command: str | None)
                 todo.append(u)
         if todo and run.executor.name != "local":
             run.log(f"{len(todo)} unit(s) of the grid on the {run.executor.name} executor")
-        for wave in grid_waves(todo, cfg.methods):
-            for i, result in run.executor.map(run_unit, [(str(out), cfg, token, u) for u in wave],
-                                              describe=lambda i, wave=wave: "/".join(map(str, wave[i]))):
-                found[wave[i]] = result
-                tick("/".join(map(str, wave[i])))
+        after, group = grid_schedule(todo, cfg.methods)
+        for i, result in run.executor.map(run_unit, [(str(out), cfg, token, u) for u in todo],
+                                          describe=lambda i: "/".join(map(str, todo[i])), after=after, group=group):
+            found[todo[i]] = result
+            tick("/".join(map(str, todo[i])))
     finally:
         _ATTACHED.pop((str(out), cfg, token), None)
     baselines = {**found[("baselines",)], **found[("calibrated_ik",)]}

@@ -51,22 +51,66 @@ class ExecutorConfig:
             raise ConfigError(f"--address {self.address!r} needs --executor ray")
 
 
+class Schedule:
+    """The order in which the units of one ``map`` start, one at a time as workers free up.
+
+    ``after[i]``: an earlier unit (``after[i] < i``) that unit i waits for, until it has ended (finished or
+    failed; None: no wait): a unit that reuses another's output (blr's evaluation, ours' training) starts as soon
+    as that one is done, without a barrier between the two kinds. ``group[i]``: the unit's compiled programs (a
+    method and scenario): while a group has a unit running and none finished, another worker takes the next unit
+    of another group if one can start, because two workers that start one group together compile the same
+    programs twice, where the second to start later loads them from the persistent compilation cache. Otherwise
+    the first unit in order that can start is taken. Which worker runs a unit changes no result (units are pure
+    functions of their arguments), only the wall time."""
+
+    def __init__(self, n: int, after: Sequence[int | None] | None = None, group: Sequence[Any] | None = None):
+        self.after = list(after) if after is not None else [None] * n
+        self.group = list(group) if group is not None else list(range(n))
+        if len(self.after) != n or len(self.group) != n:
+            raise ConfigError(f"a schedule of {n} units needs {n} dependencies and {n} groups")
+        for i, a in enumerate(self.after):
+            if a is not None and not 0 <= a < i:
+                raise ConfigError(f"unit {i} waits for unit {a}: a unit can only wait for an earlier one")
+        self.waiting, self.running, self.ended, self.warm = list(range(n)), set(), set(), set()
+
+    def next(self) -> int | None:
+        """The unit to start now (marked running), or None where none can start until a running one ends."""
+        ready = [i for i in self.waiting if self.after[i] is None or self.after[i] in self.ended]
+        if not ready:
+            return None
+        cold = {self.group[j] for j in self.running} - self.warm
+        pick = next((i for i in ready if self.group[i] not in cold), ready[0])
+        self.waiting.remove(pick)
+        self.running.add(pick)
+        return pick
+
+    def end(self, i: int, ok: bool = True) -> None:
+        """Unit i has ended: finished (``ok``: its group's programs are compiled) or failed."""
+        self.running.discard(i)
+        self.ended.add(i)
+        if ok:
+            self.warm.add(self.group[i])
+
+
 class Executor(Protocol):
     name: str
 
-    def map(self, fn: Callable[..., Any], args: Sequence[tuple], *,
-            describe: Callable[[int], str] = str) -> Iterator[tuple[int, Any]]:
-        """Run ``fn(*args[i])`` for every i; yield ``(i, result)`` as units finish. A unit that fails raises
-        :class:`ExecutorError` naming ``describe(i)`` once the units already running have finished."""
+    def map(self, fn: Callable[..., Any], args: Sequence[tuple], *, describe: Callable[[int], str] = str,
+            after: Sequence[int | None] | None = None,
+            group: Sequence[Any] | None = None) -> Iterator[tuple[int, Any]]:
+        """Run ``fn(*args[i])`` for every i, started in the order of :class:`Schedule` (``after``, ``group``);
+        yield ``(i, result)`` as units finish. A unit that fails raises :class:`ExecutorError` naming
+        ``describe(i)`` once the units already running have finished."""
         ...
 
 
 class LocalExecutor:
-    """Every unit in this process, in order."""
+    """Every unit in this process, in order (which satisfies ``after``: a unit waits only for earlier ones)."""
 
     name = "local"
 
-    def map(self, fn, args, *, describe=str):
+    def map(self, fn, args, *, describe=str, after=None, group=None):
+        Schedule(len(args), after, group)  # validated as the other executors validate it
         for i, a in enumerate(args):
             try:
                 result = fn(*a)

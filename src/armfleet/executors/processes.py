@@ -17,7 +17,7 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 
 from armfleet.errors import ConfigError
-from armfleet.executors.base import WORKER_ENV, ExecutorConfig, first_line, raise_failures
+from armfleet.executors.base import WORKER_ENV, ExecutorConfig, Schedule, first_line, raise_failures
 
 
 def _start_worker(env: dict[str, str]) -> None:
@@ -40,17 +40,28 @@ class ProcessExecutor:
     def __init__(self, cfg: ExecutorConfig):
         self.workers = cfg.workers or os.cpu_count() or 1
 
-    def map(self, fn, args, *, describe=str):
+    def map(self, fn, args, *, describe=str, after=None, group=None):
         if not args:
             return
+        schedule = Schedule(len(args), after, group)
+        slots = min(self.workers, len(args))
         try:
-            pool = ProcessPoolExecutor(min(self.workers, len(args)), mp_context=multiprocessing.get_context("spawn"),
+            pool = ProcessPoolExecutor(slots, mp_context=multiprocessing.get_context("spawn"),
                                        initializer=_start_worker, initargs=(dict(WORKER_ENV),))
         except OSError as exc:  # no POSIX semaphores (a sandbox without /dev/shm), no processes left
             raise ConfigError(f"worker processes cannot start here ({exc}): rerun with --executor local") from exc
-        failures = []
+        failures, pending = [], {}
+
+        def start():  # one unit per free worker, in the schedule's order (none queued behind the workers)
+            while len(pending) < slots and (i := schedule.next()) is not None:
+                try:
+                    pending[pool.submit(fn, *args[i])] = i
+                except BrokenProcessPool:  # a worker died earlier: nothing more can start
+                    failures.append(f"work unit {describe(i)} was lost (a worker process died)")
+                    schedule.end(i, ok=False)
+
         try:
-            pending = {pool.submit(fn, *a): i for i, a in enumerate(args)}
+            start()
             while pending:
                 done, _ = wait(pending, return_when=FIRST_COMPLETED)
                 for future in sorted(done, key=pending.get):
@@ -59,11 +70,16 @@ class ProcessExecutor:
                         result = future.result()
                     except BrokenProcessPool:
                         failures.append(f"work unit {describe(i)} was lost (a worker process died)")
+                        schedule.end(i, ok=False)
                         continue
                     except Exception as exc:  # noqa: BLE001  (reported by name below, as Ray's executor does)
                         failures.append(f"work unit {describe(i)} failed: {type(exc).__name__}: {first_line(exc)}")
+                        schedule.end(i, ok=False)
                         continue
+                    schedule.end(i)
+                    start()  # the next unit runs while the caller takes this one's result
                     yield i, result
+                start()
         finally:  # on an error in the caller too: nothing queued starts, the running units finish
             pool.shutdown(wait=True, cancel_futures=True)
         raise_failures(failures)

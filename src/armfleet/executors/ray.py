@@ -12,7 +12,7 @@ from __future__ import annotations
 import os
 
 from armfleet.errors import ConfigError
-from armfleet.executors.base import WORKER_ENV, ExecutorConfig, first_line, raise_failures
+from armfleet.executors.base import WORKER_ENV, ExecutorConfig, Schedule, first_line, raise_failures
 
 
 def _ray():
@@ -40,11 +40,18 @@ class RayExecutor:
                 raise ConfigError(f"could not reach the Ray cluster at --address {cfg.address!r} ({exc}): start one "
                                   "with `ray start --head`, or leave --address out for a local one") from exc
 
-    def map(self, fn, args, *, describe=str):
+    def map(self, fn, args, *, describe=str, after=None, group=None):
         ray = _ray()
         remote = ray.remote(num_cpus=1, max_retries=self.cfg.retries, retry_exceptions=False)(fn)
-        pending = {remote.remote(*a): i for i, a in enumerate(args)}
-        failures = []
+        schedule = Schedule(len(args), after, group)
+        slots = max(1, int(ray.cluster_resources().get("CPU", 1)))  # one task per CPU of the cluster in flight
+        pending, failures = {}, []
+
+        def start():
+            while len(pending) < slots and (i := schedule.next()) is not None:
+                pending[remote.remote(*args[i])] = i
+
+        start()
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1)
             ref = done[0]
@@ -54,12 +61,18 @@ class RayExecutor:
             except ray.exceptions.RayTaskError as exc:
                 cause = exc.cause if getattr(exc, "cause", None) is not None else exc
                 failures.append(f"work unit {describe(i)} failed: {type(cause).__name__}: {first_line(cause)}")
+                schedule.end(i, ok=False)
+                start()
                 continue
             except (ray.exceptions.WorkerCrashedError, ray.exceptions.NodeDiedError,
                     ray.exceptions.RayError) as exc:
                 failures.append(f"work unit {describe(i)} was lost (its worker died {self.cfg.retries + 1} times: "
                                 f"{type(exc).__name__})")
+                schedule.end(i, ok=False)
+                start()
                 continue
+            schedule.end(i)
+            start()
             yield i, result
         raise_failures(failures)
 

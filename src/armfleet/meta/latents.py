@@ -17,12 +17,24 @@ def consistent_latents(end_positions, ref_end_positions, ref_tau, vae: dict):
     """alpha' (..., 6) and the match distance (...) in metres for end positions (..., 3).
 
     ref_end_positions (M, 3) and ref_tau (M, 98): the reference robot's valid trajectories (normalised).
+
+    The nearest reference end is found by a k-d tree (scipy), then chosen among its 2 nearest candidates by the
+    exact squared distance below, the lower index on a tie: the choice and the distance of a brute-force
+    ``argmin`` over all M, bit for bit, without its (N, M, 3) array (2.3 GB and 21 s for the paper preset's
+    80,000 trajectories).
     """
+    from scipy.spatial import cKDTree
+
     ends = np.asarray(end_positions, dtype=np.float64)
     flat = ends.reshape(-1, 3)
-    d2 = ((flat[:, None, :] - np.asarray(ref_end_positions)[None]) ** 2).sum(-1)
-    nearest = np.argmin(d2, axis=1)
-    dist = np.sqrt(d2[np.arange(len(flat)), nearest])
+    ref_ends = np.asarray(ref_end_positions, dtype=np.float64)
+    k = min(2, len(ref_ends))
+    _, cand = cKDTree(ref_ends).query(flat, k=k)
+    cand = np.sort(np.asarray(cand).reshape(len(flat), k), axis=1)  # ascending index: argmin takes the first
+    d2 = ((flat[:, None, :] - ref_ends[cand]) ** 2).sum(-1)  # (N, k), the brute force's own arithmetic
+    pick = np.argmin(d2, axis=1)
+    nearest = cand[np.arange(len(flat)), pick]
+    dist = np.sqrt(d2[np.arange(len(flat)), pick])
     ref_alpha = np.asarray(encode(vae, jnp.asarray(ref_tau, jnp.float32))[0])
     return ref_alpha[nearest].reshape(ends.shape[:-1] + (-1,)), dist.reshape(ends.shape[:-1])
 
