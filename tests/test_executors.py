@@ -69,14 +69,20 @@ def test_schedule_waits_for_dependencies_and_starts_a_cold_group_once():
     assert s.next() == 4 and s.next() is None  # 3 waits for 0
     s.end(0)
     assert s.next() == 3 and s.next() is None
-    with pytest.raises(ConfigError, match="unit 1 waits for unit 1: a unit can only wait for an earlier one"):
+    with pytest.raises(ConfigError, match="unit 1 waits for unit 1: not another unit of the 2"):
         Schedule(2, after=[None, 1])
+    with pytest.raises(ConfigError, match="unit 0 waits for itself through other units"):
+        Schedule(3, after=[2, None, 0])
+    s = Schedule(2, after=[1, None])  # a unit may wait for a later one (`--methods blr,ours`)
+    assert s.next() == 1 and s.next() is None
+    s.end(1)
+    assert s.next() == 0
 
 
 @pytest.mark.parametrize("name", ["local", "processes"])
 def test_a_unit_starts_only_after_the_one_it_waits_for(tmp_path, name):
     executor = make_executor(ExecutorConfig(name=name, **({"workers": 2} if name == "processes" else {})))
-    after = [None, 0, None, 1]
+    after = [None, 0, 3, 1]  # unit 2 waits for the later unit 3
     results = dict(executor.map(_after, [(str(tmp_path), i, a) for i, a in enumerate(after)], after=after))
     assert results == {0: 0, 1: 1, 2: 2, 3: 3}
 

@@ -54,13 +54,13 @@ class ExecutorConfig:
 class Schedule:
     """The order in which the units of one ``map`` start, one at a time as workers free up.
 
-    ``after[i]``: an earlier unit (``after[i] < i``) that unit i waits for, until it has ended (finished or
-    failed; None: no wait): a unit that reuses another's output (blr's evaluation, ours' training) starts as soon
-    as that one is done, without a barrier between the two kinds. ``group[i]``: the unit's compiled programs (a
-    method and scenario): while a group has a unit running and none finished, another worker takes the next unit
-    of another group if one can start, because two workers that start one group together compile the same
-    programs twice, where the second to start later loads them from the persistent compilation cache. Otherwise
-    the first unit in order that can start is taken. Which worker runs a unit changes no result (units are pure
+    ``after[i]``: another unit that unit i waits for, until it has ended (finished or failed; None: no wait; no unit
+    may wait, through others, for itself): a unit that reuses another's output (blr's evaluation, ours' training)
+    starts as soon as that one is done, without a barrier between the two kinds. ``group[i]``: the unit's compiled
+    programs (a method and scenario): while a group has a unit running and none finished, another worker takes the
+    next unit of another group if one can start, because two workers that start one group together compile the same
+    programs twice, where the second to start later loads them from the persistent compilation cache. Otherwise the
+    first unit in order that can start is taken. Which worker runs a unit changes no result (units are pure
     functions of their arguments), only the wall time."""
 
     def __init__(self, n: int, after: Sequence[int | None] | None = None, group: Sequence[Any] | None = None):
@@ -69,8 +69,14 @@ class Schedule:
         if len(self.after) != n or len(self.group) != n:
             raise ConfigError(f"a schedule of {n} units needs {n} dependencies and {n} groups")
         for i, a in enumerate(self.after):
-            if a is not None and not 0 <= a < i:
-                raise ConfigError(f"unit {i} waits for unit {a}: a unit can only wait for an earlier one")
+            if a is not None and not (0 <= a < n and a != i):
+                raise ConfigError(f"unit {i} waits for unit {a}: not another unit of the {n}")
+        for i in range(n):  # a chain of waits that comes back to i would never start
+            j, seen = self.after[i], 0
+            while j is not None and seen < n:
+                if j == i:
+                    raise ConfigError(f"unit {i} waits for itself through other units: no unit of the chain can start")
+                j, seen = self.after[j], seen + 1
         self.waiting, self.running, self.ended, self.warm = list(range(n)), set(), set(), set()
 
     def next(self) -> int | None:
@@ -105,15 +111,16 @@ class Executor(Protocol):
 
 
 class LocalExecutor:
-    """Every unit in this process, in order (which satisfies ``after``: a unit waits only for earlier ones)."""
+    """Every unit in this process, one after another in the schedule's order (the given order where no unit
+    waits for a later one)."""
 
     name = "local"
 
     def map(self, fn, args, *, describe=str, after=None, group=None):
-        Schedule(len(args), after, group)  # validated as the other executors validate it
-        for i, a in enumerate(args):
+        schedule = Schedule(len(args), after, group)
+        while (i := schedule.next()) is not None:
             try:
-                result = fn(*a)
+                result = fn(*args[i])
             except ExecutorError:
                 raise
             except Exception as exc:
@@ -122,6 +129,7 @@ class LocalExecutor:
                 if isinstance(exc, ArmfleetError):
                     raise
                 raise ExecutorError(f"work unit {describe(i)} failed: {type(exc).__name__}: {exc}") from exc
+            schedule.end(i)
             yield i, result
 
 
