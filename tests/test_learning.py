@@ -5,6 +5,7 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 from armfleet.checkpoint import load_checkpoint, save_checkpoint
@@ -516,6 +517,77 @@ def test_trainings_of_other_sizes_and_lengths_share_one_step_program(tiny_fleet)
         cfg = TrainConfig(epochs=epochs, meta_batch=4, query=10, end_weight=0.0)
         meta_train_runs(MethodConfig(method="ours"), cfg, data, np.arange(n)[None], keys=jax.random.PRNGKey(1)[None])
     assert train_step_runs._cache_size() == before + 1
+
+
+def test_a_chunk_of_steps_gives_the_bits_of_one_call_per_step(tiny_fleet):
+    """meta_train_runs runs up to STEP_CHUNK steps per call (a loop inside one program: one dispatch per chunk).
+    Two runs of ours (second order) and of maml, 2 epochs of 19 steps each (one chunk of 32, then 6): params, Adam
+    state and the epochs' mean losses are those of 38 calls of a one-step program written here as the step was
+    (jit of the same loss and optimizer), bit for bit. A loop body compiled otherwise than the step would fail."""
+    from armfleet.meta.train import STEP_CHUNK, _loss, _optimizer, make_step, query_size, schedule_steps
+    from armfleet.meta.train import step_config, step_ids
+
+    data = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), tiny_fleet[3])
+    ids = np.stack([np.arange(19), np.arange(3, 22)])
+    keys = jax.random.split(jax.random.PRNGKey(4), 2)
+    assert STEP_CHUNK < 38
+    for method in ("ours", "maml"):
+        mcfg, cfg = MethodConfig(method=method), TrainConfig(epochs=2, meta_batch=1, query=10)
+        (params, opt_state), _ = make_step(mcfg, cfg, data, ids, keys=keys)
+        pids, counts, draw = step_ids(cfg, data, ids)
+        n_query, total = query_size(cfg, data), schedule_steps(cfg, ids.shape[1])
+        k_run = jax.vmap(lambda k: jax.random.split(k)[1])(keys)
+
+        @jax.jit
+        def one_step(params, opt_state, index):
+            def one(p, s, k, i, c):
+                loss, grads = jax.value_and_grad(_loss)(p, k, data, i, c, draw, mcfg, step_config(cfg), n_query)
+                updates, s = _optimizer(step_config(cfg), total).update(grads, s, p)
+                return optax.apply_updates(p, updates), s, loss
+
+            ks = jax.vmap(lambda k: jax.random.fold_in(k, index))(k_run)
+            return jax.vmap(one)(params, opt_state, ks, pids, counts)
+
+        state, epoch_means = (params, opt_state), []
+        for epoch in range(2):
+            total_loss = 0.0
+            for i in range(epoch * 19, epoch * 19 + 19):
+                *state, loss = one_step(*state, np.uint32(i))
+                total_loss = total_loss + loss
+            epoch_means.append((np.asarray(total_loss) / 19).tolist())
+        logged = []
+        got = meta_train_runs(mcfg, cfg, tiny_fleet[3], ids, keys=keys, log=logged.append)
+        want = jax.tree_util.tree_leaves(state[0])
+        assert all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(jax.tree_util.tree_leaves(got), want))
+        assert [m["loss"] for m in logged] == epoch_means, method
+        (p2, s2), step = make_step(mcfg, cfg, data, ids, keys=keys)  # the bound step: one call, or a chunk
+        state2, first = step((p2, s2), 0)
+        state2, rest = step(state2, 1, STEP_CHUNK)
+        assert first.shape == (2,) and rest.shape == (STEP_CHUNK, 2)
+        with pytest.raises(ConfigError, match="between 1 and"):
+            step(state2, 0, STEP_CHUNK + 1)
+
+
+def test_jitted_decoders_and_encoder_give_the_eager_bits(tiny_fleet):
+    """predict_many, decode_many and encode_task run as one jitted program each (evaluation calls them thousands
+    of times a run): the same bits as the operations run one by one, for every method."""
+    from armfleet.meta import decode_many, encode_task, predict_many
+    from armfleet.models.mlp import mlp
+
+    data = tiny_fleet[3]
+    sup = Support(jnp.asarray(data.alpha[0, :5], jnp.float32), jnp.asarray(data.tau[0, :5], jnp.float32))
+    alpha = jnp.asarray(data.alpha[1, :37], jnp.float32)
+    for method in METHODS:
+        cfg = MethodConfig(method=method)
+        params = init(jax.random.PRNGKey(3), cfg)
+        states, _ = adapt_samples(params, sup, jax.random.PRNGKey(1), cfg, 4)
+        eager = jax.vmap(lambda s: predict(params, s, alpha, cfg))(states)
+        assert np.array_equal(predict_many(params, states, alpha, cfg), np.asarray(eager)), method
+        if "encoder" in params:
+            out = mlp(params["encoder"], sup.tau.reshape(-1))
+            assert np.array_equal(np.asarray(encode_task(params, sup)[0]), np.asarray(out[:2])), method
+    phis = jnp.stack([init_decoder(k) for k in jax.random.split(jax.random.PRNGKey(5), 3)])
+    assert np.array_equal(decode_many(phis, alpha), np.asarray(jax.vmap(lambda p: decode(p, alpha))(phis)))
 
 
 def test_normal_draws_equal_jax_random_normal():

@@ -232,6 +232,7 @@ class Run:
         self.key = jax.random.PRNGKey(cfg.seed)
         self.executor = executor or LocalExecutor()
         self.commit = code_commit()
+        self._picks: dict[tuple[int, int], np.ndarray] = {}  # support_indices, drawn once per robot and seed
         if attach:
             return
         stored = self.out / "config.json"
@@ -297,10 +298,15 @@ class Run:
         return self.key if seed == 0 else jax.random.fold_in(self.key, SEED_STREAM + seed)
 
     def support_indices(self, r: int, seed: int = 0) -> np.ndarray:
-        """Which of test robot r's trajectories are its 5 demonstrations: valid ones, drawn with its own key."""
-        valid = np.flatnonzero(self.ds.valid[r])
-        k = jax.random.fold_in(jax.random.fold_in(self.seed_key(seed), 13), robot_id(self.ds.robots[r]))
-        return np.asarray(jax.random.choice(k, valid, (self.cfg.shots,), replace=False))
+        """Which of robot r's trajectories are its 5 demonstrations: valid ones, drawn with its own key (drawn
+        once per robot and seed: the latent picture asks for every training robot's, thousands of times a run)."""
+        picks = self._picks
+        if (r, seed) not in picks:
+            valid = np.flatnonzero(self.ds.valid[r])
+            k = jax.random.fold_in(jax.random.fold_in(self.seed_key(seed), 13), robot_id(self.ds.robots[r]))
+            picks[r, seed] = np.asarray(jax.random.choice(k, valid, (self.cfg.shots,), replace=False))
+            picks[r, seed].setflags(write=False)
+        return picks[r, seed]
 
     def support(self, r: int, seed: int = 0, labels: str | None = None) -> Support:
         """The 5 demonstrations of test robot r (:meth:`support_indices`) as the meta-learners take them, with the
@@ -491,8 +497,11 @@ class Run:
 
     def _latents(self, params, split, seed: int, labels: str | None = None):
         """Means of z for every training robot and every test robot of the split (Fig. 7)."""
-        def z(r):
-            return np.asarray(encode_task(params, self.support(r, seed, labels))[0]).tolist()
+        tau = self.data_by_labels[labels or self.cfg.labels].tau
+
+        def z(r):  # the encoder reads the demonstrations' trajectories only (no description, no calibration)
+            demos = jnp.asarray(tau[r, self.support_indices(r, seed)], jnp.float32)
+            return np.asarray(encode_task(params, Support(None, demos))[0]).tolist()
 
         return {"train": [z(r) for r in split.train], "train_platforms": [self.ds.robots[r].platform
                                                                           for r in split.train],

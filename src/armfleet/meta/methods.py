@@ -199,8 +199,13 @@ def _latent(params, support: Support, key):
 
 def encode_task(params, support: Support):
     """Mean and log-variance of q_psi(z | support) (the latent-space picture, Fig. 7)."""
-    out = mlp(params["encoder"], support.tau.reshape(-1))
+    out = _encoder_out(params["encoder"], support.tau)
     return out[:Z_DIM], out[Z_DIM:]
+
+
+@jax.jit  # one program, not a dozen eager ones per call (the same bits, tested): thousands of calls a run
+def _encoder_out(encoder, tau):
+    return mlp(encoder, tau.reshape(-1))
 
 
 def inner_step(phi, lr, support: Support, first_order: bool = False, steps: int = 1):
@@ -707,12 +712,23 @@ def support_loss(params, state, support: Support, cfg: MethodConfig):
 
 def decode_many(phis, alpha) -> np.ndarray:
     """Normalised trajectories (S, G, 98) of S plain decoders phis (S, 938) for latents alpha (G, 6)."""
-    return np.asarray(jax.vmap(lambda p: decode(p, jnp.asarray(alpha, jnp.float32)))(jnp.asarray(phis)))
+    return np.asarray(_decode_many(jnp.asarray(phis), jnp.asarray(alpha, jnp.float32)))
 
 
 def predict_many(params, states, alpha, cfg: MethodConfig) -> np.ndarray:
     """Normalised trajectories (S, G, 98) of S adapted states (S, ...) for latents alpha (G, 6), as NumPy."""
-    return np.asarray(jax.vmap(lambda s: predict(params, s, jnp.asarray(alpha, jnp.float32), cfg))(states))
+    return np.asarray(_predict_many(params, states, jnp.asarray(alpha, jnp.float32), cfg))
+
+
+# jitted: one program per shape where eagerly each of a decoder's operations was one (the same bits, tested)
+@jax.jit
+def _decode_many(phis, alpha):
+    return jax.vmap(lambda p: decode(p, alpha))(phis)
+
+
+@functools.partial(jax.jit, static_argnames=("cfg",))
+def _predict_many(params, states, alpha, cfg: MethodConfig):
+    return jax.vmap(lambda s: predict(params, s, alpha, cfg))(states)
 
 
 def adapt_samples(params: dict, support: Support, key: jax.Array, cfg: MethodConfig, n: int = 20):

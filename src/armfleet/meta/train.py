@@ -260,31 +260,45 @@ def step_ids(cfg: TrainConfig, data: TaskData, train_ids):
     return jnp.asarray(ids), jnp.asarray(counts), draw_of(train_ids.shape[1], cfg.meta_batch)
 
 
+#: the most meta-training steps one call of :func:`train_step_runs` runs (a loop inside the program: one dispatch
+#: per chunk, not per step; measured, the same bits as one call per step)
+STEP_CHUNK = 32
+
+
 @partial(jax.jit, static_argnames=("method", "cfg", "n_query", "total", "draw"), donate_argnums=(0, 1))
-def train_step_runs(params, opt_state, keys, index, data: TaskData, ids, counts, *, method: MethodConfig,
+def train_step_runs(params, opt_state, keys, start, n, data: TaskData, ids, counts, *, method: MethodConfig,
                     cfg: TrainConfig, n_query: int, total: int | None, draw: Draw | None):
-    """One meta-training step of S independent runs (vmapped): params, opt_state, the runs' keys (S,), the step
-    ``index`` (its key is ``fold_in(key, index)``, inside the program: one dispatch per step, and the same bits as
-    folding outside), ids (S, N) and counts (S,) (:func:`step_ids`) -> (params, opt_state, losses (S,)). ``total``:
-    the schedule's steps (:func:`schedule_steps`). data, ids and counts are arguments, not constants, so every
+    """Meta-training steps ``start`` .. ``start + n - 1`` of S independent runs (vmapped), n <= STEP_CHUNK
+    (traced: one program for every n): params, opt_state, the runs' keys (S,), ids (S, N) and counts (S,)
+    (:func:`step_ids`) -> (params, opt_state, losses (STEP_CHUNK, S), of which the first n rows are the steps').
+    Step i's key is ``fold_in(key, i)``, inside the program (the same bits as folding outside). ``total``: the
+    schedule's steps (:func:`schedule_steps`). data, ids and counts are arguments, not constants, so every
     training of the same method, step config (:func:`step_config`), schedule and draw shares one compilation."""
-    keys = jax.vmap(lambda k: jax.random.fold_in(k, index))(keys)
 
     def one(p, s, k, i, c):
         loss, grads = jax.value_and_grad(_loss)(p, k, data, i, c, draw, method, cfg, n_query)
         updates, s = _optimizer(cfg, total).update(grads, s, p)
         return optax.apply_updates(p, updates), s, loss
 
-    if keys.shape[0] == 1:  # one run: skip the vmap, whose batching of the sampling costs about 25% here
-        squeeze = lambda tree: jax.tree_util.tree_map(lambda a: a[0], tree)  # noqa: E731
-        out = one(squeeze(params), squeeze(opt_state), keys[0], ids[0], counts[0])
-        return jax.tree_util.tree_map(lambda a: a[None], out)
-    return jax.vmap(one)(params, opt_state, keys, ids, counts)
+    def body(j, carry):
+        params, opt_state, losses = carry
+        ks = jax.vmap(lambda k: jax.random.fold_in(k, start + j.astype(jnp.uint32)))(keys)
+        if ks.shape[0] == 1:  # one run: skip the vmap, whose batching of the sampling costs about 25% here
+            squeeze = lambda tree: jax.tree_util.tree_map(lambda a: a[0], tree)  # noqa: E731
+            out = one(squeeze(params), squeeze(opt_state), ks[0], ids[0], counts[0])
+            params, opt_state, loss = jax.tree_util.tree_map(lambda a: a[None], out)
+        else:
+            params, opt_state, loss = jax.vmap(one)(params, opt_state, ks, ids, counts)
+        return params, opt_state, losses.at[j].set(loss)
+
+    losses = jnp.zeros((STEP_CHUNK, keys.shape[0]), jnp.float32)
+    return jax.lax.fori_loop(0, n, body, (params, opt_state, losses))
 
 
 def make_step(method: MethodConfig, cfg: TrainConfig, data: TaskData, train_ids, *, keys: jax.Array):
     """The training state of S runs (rows of ``train_ids`` (S, n_train), keys (S,)) and its bound step
-    ``step(state, key_index) -> (state, losses)``: exactly what :func:`meta_train_runs` executes."""
+    ``step(state, i, n=None) -> (state, losses)``: step i alone (losses (S,)), or with ``n`` (1 <= n <=
+    STEP_CHUNK) steps i .. i + n - 1 in one call (losses (n, S)): exactly what :func:`meta_train_runs` executes."""
     data = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), data)
     n_query = query_size(cfg, data)
     n_train = np.asarray(train_ids).shape[-1]
@@ -296,9 +310,12 @@ def make_step(method: MethodConfig, cfg: TrainConfig, data: TaskData, train_ids,
     static = {"method": method, "cfg": step_config(cfg), "n_query": n_query, "total": schedule_steps(cfg, n_train),
               "draw": draw}
 
-    def step(state, i):
-        params, opt_state, loss = train_step_runs(*state, k_run, np.uint32(i), data, ids, counts, **static)
-        return (params, opt_state), loss
+    def step(state, i, n=None):
+        if n is not None and not 1 <= n <= STEP_CHUNK:
+            raise ConfigError(f"{n} steps in one call: between 1 and {STEP_CHUNK}")
+        params, opt_state, losses = train_step_runs(*state, k_run, np.uint32(i), np.int32(n or 1), data, ids,
+                                                    counts, **static)
+        return (params, opt_state), (losses[0] if n is None else losses[:n])
 
     return (params, opt_state), step
 
@@ -411,19 +428,30 @@ def meta_train_runs(method: MethodConfig, cfg: TrainConfig, data: TaskData, trai
         for m in metrics:
             if log is not None:
                 log(m)
-    i = start * steps_per_epoch
     epochs = epochs_for(cfg, train_ids.shape[1])
-    for epoch in range(start, epochs):
-        total = 0.0
-        for _ in range(steps_per_epoch):
-            state, loss = step(state, i)
-            total = total + loss
+    i, end = start * steps_per_epoch, epochs * steps_per_epoch
+    losses = []  # the steps' losses (S,) of the epoch under way
+    while i < end:
+        stop = end  # a chunk ends where the state is saved (every resume.every epochs), so saves stay in place
+        if resume is not None:
+            stop = min(end, (i // steps_per_epoch // resume.every + 1) * resume.every * steps_per_epoch)
+        n = min(STEP_CHUNK, stop - i)
+        state, chunk = step(state, i, n)
+        for loss in np.asarray(chunk):
+            losses.append(loss)
             i += 1
-        metrics.append({"epoch": epoch, "loss": (np.asarray(total) / steps_per_epoch).tolist()})
-        if log is not None:
-            log(metrics[-1])
-        if resume is not None and (epoch + 1) % resume.every == 0 and epoch + 1 < epochs:
-            resume.save(state, epoch + 1, metrics)
+            if i % steps_per_epoch:
+                continue
+            total = losses[0]  # the epoch's mean loss: its steps' float32 losses summed in order
+            for loss_j in losses[1:]:
+                total = total + loss_j
+            losses = []
+            epoch = i // steps_per_epoch - 1
+            metrics.append({"epoch": epoch, "loss": (total / steps_per_epoch).tolist()})
+            if log is not None:
+                log(metrics[-1])
+        if resume is not None and i % (resume.every * steps_per_epoch) == 0 and i < end:
+            resume.save(state, i // steps_per_epoch, metrics)
     return _calibrated(method, cfg, data, train_ids, keys, state[0])
 
 
