@@ -66,6 +66,19 @@ def use_compilation_cache() -> str | None:
     return path
 
 
+def use_one_thread_xla() -> None:
+    """Run this command's XLA programs on one thread each, as the worker processes run theirs
+    (``WORKER_ENV``), unless ``XLA_FLAGS`` is set. armfleet's programs are small (a meta-batch of 8, a 938-weight
+    decoder), and XLA's intra-op threads cost more than they give there (measured: the quick preset in this
+    process, `--executor local`, 162 s with XLA's defaults against 123 s with one thread, on 2 cores). With the
+    workers' flags the command and its workers also share one compilation-cache key. The flags change no result
+    (tests/test_ray.py: the worker environment's bits). Called before any JAX computation: XLA reads its flags
+    when its client starts."""
+    from armfleet.executors import WORKER_ENV
+
+    os.environ.setdefault("XLA_FLAGS", WORKER_ENV["XLA_FLAGS"])
+
+
 def add_missing_access_times(path: Path) -> int:
     """Give every entry of the compilation cache at ``path`` that lacks its ``-atime`` file one that makes it the
     least recently used. Entries written without a size limit have none (older armfleet's Ray workers wrote
@@ -87,6 +100,7 @@ def add_missing_access_times(path: Path) -> int:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     common.COMMAND_LINE[:] = ["armfleet", *argv]
+    use_one_thread_xla()
     use_compilation_cache()
     try:  # parsing too: the configs validate themselves when tyro builds them
         if argv[:1] == ["robots"]:  # the one nested group; RobotsHelp only lists it in `armfleet --help`

@@ -10,8 +10,9 @@ from armfleet.errors import ConfigError, ExecutorError
 
 
 #: environment of every worker process (``processes`` and Ray workers): one thread each for XLA, Eigen and BLAS,
-#: JAX on the CPU. XLA's flags are part of JAX's compilation-cache key, so workers share compiled programs with
-#: each other, not with a driver that runs with XLA's defaults; the flags do not change results (tested).
+#: JAX on the CPU. XLA's flags are part of JAX's compilation-cache key; the `armfleet` command runs with the same
+#: XLA flags (``armfleet.cli.main.use_one_thread_xla``), so it and its workers share compiled programs. The flags
+#: do not change results (tested).
 WORKER_ENV = {
     "JAX_PLATFORMS": "cpu",
     "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
