@@ -1,5 +1,6 @@
 """Steady-state time of one meta-training step of the real training code (armfleet.meta.make_step), against a
-minimal JAX implementation of the same maths written here, timed in the same process.
+minimal JAX implementation of the same maths written here, timed in the same process (one step per call
+for both; the real code's steps also in chunks of STEP_CHUNK per call, as meta_train_runs runs them).
 
 Usage: python benchmarks/meta_step.py [--method ours|maml|versa|avi|blr] [--meta-batch B] [--end-weight W]
 Synthetic data of the paper's shapes (400 robots x 200 trajectories). --runs S times S independent trainings
@@ -22,6 +23,7 @@ import numpy as np
 import optax
 
 from armfleet.meta import METHODS, MethodConfig, TaskData, TrainConfig, init, make_step
+from armfleet.meta.train import STEP_CHUNK
 from armfleet.models.normalize import scales
 from armfleet.robots import PLATFORMS, make_fleet, stack_params, tool_points
 
@@ -115,8 +117,15 @@ def main():
         return loss
 
     ms = timed(real, args.steps)
+
+    def chunk(i):  # as meta_train_runs runs them: STEP_CHUNK steps in one call
+        box[0], losses = step(box[0], i * STEP_CHUNK, STEP_CHUNK)
+        return losses
+
+    ms_chunked = timed(chunk, max(1, args.steps // STEP_CHUNK)) / STEP_CHUNK
     print(f"method={args.method} meta_batch={args.meta_batch} runs={args.runs} end_weight={args.end_weight}")
-    print(f"ms_per_step={ms:.3f}")
+    print(f"ms_per_step={ms:.3f}  (one step per call)")
+    print(f"ms_per_step_in_chunks={ms_chunked:.3f}  ({STEP_CHUNK} steps per call, as meta_train_runs runs them)")
     if args.method != "ours" or args.runs != 1:
         return
     arrays = (jnp.asarray(data.alpha), jnp.asarray(data.tau),
