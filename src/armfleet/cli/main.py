@@ -69,9 +69,10 @@ def use_compilation_cache() -> str | None:
 def use_one_thread_xla() -> None:
     """Run this command's XLA programs on one thread each, as the worker processes run theirs
     (``WORKER_ENV``), unless ``XLA_FLAGS`` is set. armfleet's programs are small (a meta-batch of 8, a 938-weight
-    decoder), and XLA's intra-op threads cost more than they give there (measured: the quick preset in this
-    process, `--executor local`, 162 s with XLA's defaults against 123 s with one thread, on 2 cores). With the
-    workers' flags the command and its workers also share one compilation-cache key. The flags change no result
+    decoder), and XLA's intra-op threads cost more than they give there (measured on 2 cores, the quick preset
+    from an empty cache: in one process 162 s with XLA's defaults (`--executor local`) against 123 s with one
+    thread; through the worker processes 157.6 s against 143.5 s, back to back). With the workers' flags the
+    command and its workers also share one compilation-cache key. The flags change no result
     (tests/test_ray.py: the worker environment's bits). Called before any JAX computation: XLA reads its flags
     when its client starts."""
     from armfleet.executors import WORKER_ENV
