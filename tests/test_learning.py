@@ -605,7 +605,8 @@ def test_normal_draws_equal_jax_random_normal():
 
 
 def test_small_spd_solves_match_numpy(x64):
-    """blr's Cholesky and triangular solves (plain XLA loops, armfleet.meta.linalg) against NumPy, batched."""
+    """blr's Cholesky and triangular solves (XLA loops, armfleet.meta.linalg) against NumPy, batched, and the
+    solve's gradient against finite differences."""
     from armfleet.meta.linalg import cholesky, solve_lower, solve_upper, spd_solve
 
     rng = np.random.default_rng(0)
@@ -619,6 +620,14 @@ def test_small_spd_solves_match_numpy(x64):
     np.testing.assert_allclose(low @ np.asarray(solve_lower(jnp.asarray(low), jnp.asarray(b))), b, atol=1e-10)
     up = np.swapaxes(low, -1, -2)
     np.testing.assert_allclose(up @ np.asarray(solve_upper(jnp.asarray(up), jnp.asarray(b))), b, atol=1e-10)
+    # the loops' gradient (blr's calibration differentiates spd_solve): against central differences, batched
+    loss = jax.jit(lambda a, b: jnp.sum(jnp.sin(spd_solve(a, b))))
+    ga, gb = jax.jit(jax.grad(loss, argnums=(0, 1)))(jnp.asarray(a), jnp.asarray(b))
+    da, db = rng.normal(size=a.shape), rng.normal(size=b.shape)
+    da = da + np.swapaxes(da, -1, -2)  # a symmetric direction: a + h da stays positive definite
+    h = 1e-6
+    fd = (loss(a + h * da, b + h * db) - loss(a - h * da, b - h * db)) / (2 * h)
+    assert float(jnp.vdot(ga, da) + jnp.vdot(gb, db)) == pytest.approx(float(fd), rel=1e-6)
 
 
 def test_epochs_for_meets_min_steps_and_max_steps_wins():

@@ -1,48 +1,67 @@
-"""Small symmetric positive-definite solves (the 9 x 9 systems of blr) in plain XLA operations.
+"""Small symmetric positive-definite solves (blr's 9 x 9 posterior systems, its task-space step's 63 x 63 one)
+in plain XLA operations.
 
 jaxlib's batched LAPACK calls (``jnp.linalg.solve``, ``cholesky``) run their batch on a thread pool of their own;
 inside the vmapped meta-training step (runs x tasks) that pool was measured to deadlock on this machine (every
-thread waiting in ``jax::ParallelBatchMap``, 0% CPU, twice in two runs). These loops of n matrix-vector steps
-are unrolled at trace time, batch like any other operation and differentiate like any other.
+thread waiting in ``jax::ParallelBatchMap``, 0% CPU, twice in two runs). So the Cholesky factorisation and the
+triangular solves are loops of n matrix-vector steps that batch and differentiate like any other operation.
+
+Each is one ``fori_loop`` over its n steps: one compiled step. These loops were first unrolled at trace time (n
+copies of the step), and blr's programs were then the costliest of the test suite to compile
+(``python benchmarks/suite_compile.py``: the task-space step 75.6 s of CPU in 4 programs, blr's calibration
+36.9 s in 2). The loop form computes the same sums; alone it gives the unrolled form's bits, but inside a
+batched or looped program XLA may add the unrolled form's products in another order, so blr's results moved
+by float rounding (about 1e-7 relative, measured on the shipped paper-b-blr's adaptations and a calibration).
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
+
+
+def _row(x, i, axis):
+    return jax.lax.dynamic_index_in_dim(x, i, axis=axis, keepdims=False)
 
 
 def cholesky(a):
     """Lower-triangular L (..., n, n) with L L^T = a for symmetric positive-definite a (..., n, n)."""
     n = a.shape[-1]
-    lower = jnp.zeros_like(a)
     rows = jnp.arange(n)
-    for j in range(n):
+
+    def column(j, lower):
         # column j: v_i = a_ij - sum_{k<j} L_ik L_jk (L's columns >= j are still zero)
-        v = a[..., :, j] - jnp.einsum("...ik,...k->...i", lower, lower[..., j, :])
-        d = jnp.sqrt(v[..., j])
+        v = _row(a, j, -1) - jnp.einsum("...ik,...k->...i", lower, _row(lower, j, -2))
+        d = jnp.sqrt(_row(v, j, -1))
         col = jnp.where(rows >= j, v / d[..., None], 0.0)
-        lower = lower.at[..., :, j].set(col)
-    return lower
+        return jax.lax.dynamic_update_index_in_dim(lower, col, j, axis=-1)
+
+    return jax.lax.fori_loop(0, n, column, jnp.zeros_like(a))
 
 
 def solve_lower(lower, b):
     """x with L x = b: L (..., n, n) lower triangular, b (..., n, m)."""
     n = lower.shape[-1]
-    x = jnp.zeros_like(b)
-    for i in range(n):
-        xi = (b[..., i, :] - jnp.einsum("...k,...km->...m", lower[..., i, :], x)) / lower[..., i, i, None]
-        x = x.at[..., i, :].set(xi)
-    return x
+
+    def row(i, x):
+        l_i = _row(lower, i, -2)  # (..., n)
+        xi = (_row(b, i, -2) - jnp.einsum("...k,...km->...m", l_i, x)) / _row(l_i, i, -1)[..., None]
+        return jax.lax.dynamic_update_index_in_dim(x, xi, i, axis=-2)
+
+    return jax.lax.fori_loop(0, n, row, jnp.zeros_like(b))
 
 
 def solve_upper(upper, b):
     """x with U x = b: U (..., n, n) upper triangular, b (..., n, m)."""
     n = upper.shape[-1]
-    x = jnp.zeros_like(b)
-    for i in reversed(range(n)):
-        xi = (b[..., i, :] - jnp.einsum("...k,...km->...m", upper[..., i, :], x)) / upper[..., i, i, None]
-        x = x.at[..., i, :].set(xi)
-    return x
+
+    def row(t, x):
+        i = n - 1 - t
+        u_i = _row(upper, i, -2)
+        xi = (_row(b, i, -2) - jnp.einsum("...k,...km->...m", u_i, x)) / _row(u_i, i, -1)[..., None]
+        return jax.lax.dynamic_update_index_in_dim(x, xi, i, axis=-2)
+
+    return jax.lax.fori_loop(0, n, row, jnp.zeros_like(b))
 
 
 def spd_solve(a, b):

@@ -532,7 +532,7 @@ def blr_task_space(theta, g, log_noise, nominal: Nominal, workspace: Workspace, 
         grad = p0 @ (x - w0) - a.T @ r / noise ** 2
         return x - _scaled_solve(lam + DAMPING * jnp.diag(jnp.diagonal(lam)), grad)
 
-    x = jax.lax.fori_loop(0, iters, iteration, w0)  # one compiled iteration (the 63 x 63 solve is unrolled)
+    x = jax.lax.fori_loop(0, iters, iteration, w0)  # one compiled iteration (with the 63 x 63 solve's loop)
     a, r = linearised(x)
     lam = p0 + a.T @ a / noise ** 2
     s2 = jnp.sum(r ** 2) / (r.shape[0] - x.shape[0])
@@ -547,7 +547,7 @@ def _scaled_solve(lam, b):
     return d * spd_solve(lam * d[:, None] * d[None], (b * d)[:, None])[:, 0]
 
 
-@jax.jit  # one program: eagerly, the unrolled 63-step Cholesky was thousands of small compilations per process
+@jax.jit  # one program: eagerly, its scaling, Cholesky and solve were dozens of small compilations per process
 def _scaled_cholesky_draw(lam, eps):
     """A draw (n,) of N(0, lam'^{-1}), lam' = lam + DAMPING diag(lam), from standard normals eps (n,), through the
     scaled Cholesky of :func:`_scaled_solve`: D lam' D = L L^T gives lam'^{-1} = D L^{-T} L^{-1} D."""
