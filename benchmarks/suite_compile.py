@@ -8,7 +8,7 @@ records, at exit:
 * its wall and CPU seconds;
 * every XLA compilation (JAX's persistent-cache misses): the program's cache key and name, the wall and the
   process's CPU seconds of the compile, and the test that was running (``PYTEST_CURRENT_TEST``, which a test's
-  subprocesses inherit);
+  subprocesses inherit; a session fixture's compiling counts to the test whose set-up built it);
 * every load from the persistent compilation cache (a hit);
 * JAX's duration events: tracing, lowering, compiling and cache loads, summed.
 

@@ -11,7 +11,8 @@ copies of the step), and blr's programs were then the costliest of the test suit
 (``python benchmarks/suite_compile.py``: the task-space step 75.6 s of CPU in 4 programs, blr's calibration
 36.9 s in 2). The loop form computes the same sums; alone it gives the unrolled form's bits, but inside a
 batched or looped program XLA may add the unrolled form's products in another order, so blr's results moved
-by float rounding (about 1e-7 relative, measured on the shipped paper-b-blr's adaptations and a calibration).
+by float rounding (measured against the unrolled form: the shipped paper-b-blr's adapted decoders and planned
+commands by at most 8e-7, a calibration's log noise scales by at most 3e-6 and its log ratio by 5e-7).
 """
 
 from __future__ import annotations
