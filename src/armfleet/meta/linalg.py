@@ -12,7 +12,7 @@ copies of the step), and blr's programs were then the costliest of the test suit
 36.9 s in 2). The loop form computes the same sums; alone it gives the unrolled form's bits, but inside a
 batched or looped program XLA may add the unrolled form's products in another order, so blr's results moved
 by float rounding (measured against the unrolled form: the shipped paper-b-blr's adapted decoders and planned
-commands by at most 8e-7, a calibration's log noise scales by at most 3e-6 and its log ratio by 5e-7).
+commands by at most 8e-7, a tiny calibration's log noise scales by at most 5e-7, its log ratio not at all).
 """
 
 from __future__ import annotations
