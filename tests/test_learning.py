@@ -60,7 +60,8 @@ def test_meta_gradient_is_second_order_and_matches_finite_differences(x64):
 
     grad = jax.jit(jax.grad(loss), static_argnums=1)(params, exact)
     grad_first = jax.jit(jax.grad(loss), static_argnums=1)(params, first)
-    direction = jax.tree_util.tree_map(lambda a: jax.random.normal(jax.random.PRNGKey(7), a.shape, a.dtype), params)
+    rng = np.random.default_rng(7)  # NumPy's draws: no program to compile per parameter shape
+    direction = jax.tree_util.tree_map(lambda a: jnp.asarray(rng.normal(size=a.shape), a.dtype), params)
     dot = lambda a, b: sum(jnp.vdot(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))  # noqa: E731
     h = 1e-8  # small enough not to cross a ReLU kink of the 480 hidden units (1e-6 does, by 0.5%)
     plus = jax.tree_util.tree_map(lambda p, d: p + h * d, params, direction)
@@ -372,7 +373,8 @@ def test_blr_task_ratio_searches_down_from_the_calibrated_one(x64):
     strong = {"log_ratio": jnp.asarray(4.0)}  # a prior 55 times the noise precision, centred on the wrong decoder
     chosen = float(blr_task_ratio(strong, phi, wrong))
     grid = np.maximum(4.0 - RATIO_STEP * np.arange(RATIO_STEPS), RATIO_FLOOR)
-    misses = [float(blr_loo_miss(phi, wrong, jnp.asarray(g))) for g in grid]
+    loo_miss = jax.jit(blr_loo_miss)  # the same maths, one program for the grid's 10 evaluations
+    misses = [float(loo_miss(phi, wrong, jnp.asarray(g))) for g in grid]
     assert chosen == pytest.approx(grid[int(np.argmin(misses))]) and RATIO_FLOOR <= chosen < 4.0
     assert min(misses) < misses[0]  # the calibrated ratio would miss by more
 
@@ -401,18 +403,21 @@ def test_end_loss_is_the_squared_task_space_miss_and_its_meta_gradient_matches_f
     cfg = MethodConfig(method="ours")
     params = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), init(jax.random.PRNGKey(6), cfg))
 
+    @jax.jit  # the same maths, one program instead of op-by-op dispatch
     def loss(p):
         return task_loss(p, support, query, weight, jax.random.PRNGKey(5), cfg, 5e-3, target, 1.0)
 
-    grad = jax.grad(loss)(params)
-    direction = jax.tree_util.tree_map(lambda a: jax.random.normal(jax.random.PRNGKey(7), a.shape, a.dtype), params)
+    grad = jax.jit(jax.grad(loss))(params)
+    rng = np.random.default_rng(7)  # NumPy's draws: no program to compile per parameter shape
+    direction = jax.tree_util.tree_map(lambda a: jnp.asarray(rng.normal(size=a.shape), a.dtype), params)
     h = 1e-8
     plus = jax.tree_util.tree_map(lambda p, d: p + h * d, params, direction)
     minus = jax.tree_util.tree_map(lambda p, d: p - h * d, params, direction)
     fd = (loss(plus) - loss(minus)) / (2 * h)
     dot = sum(jnp.vdot(x, y) for x, y in zip(jax.tree.leaves(grad), jax.tree.leaves(direction)))
     assert float(dot) == pytest.approx(float(fd), rel=1e-5)
-    assert float(loss(params)) > float(task_loss(params, support, query, weight, jax.random.PRNGKey(5), cfg, 5e-3))
+    without = jax.jit(lambda p: task_loss(p, support, query, weight, jax.random.PRNGKey(5), cfg, 5e-3))
+    assert float(loss(params)) > float(without(params))
 
 
 def test_end_loss_on_keypoints_sees_the_tool_axis_that_the_tool_point_misses(x64):
@@ -590,6 +595,28 @@ def test_jitted_decoders_and_encoder_give_the_eager_bits(tiny_fleet):
     assert np.array_equal(decode_many(phis, alpha), np.asarray(jax.vmap(lambda p: decode(p, alpha))(phis)))
 
 
+def test_a_compiled_adaptation_is_the_operation_by_operation_one_to_float_rounding(tiny_fleet):
+    """blr adapts as one compiled program (Method.compiled: about 830 programs one operation at a time made a
+    cold `armfleet adapt` 3.4x slower): the policies, losses and draws of adapt_policies are those of the same
+    function run operation by operation, to float rounding (XLA fuses and orders the compiled program's sums
+    otherwise; measured 1.5e-6 at most on decoder weights of order 1)."""
+    from armfleet.meta import REGISTRY, adapt_policies
+    from armfleet.meta.methods import _adapt_policies
+
+    data = tiny_fleet[3]
+    sup = Support(jnp.asarray(data.alpha[0, :5], jnp.float32), jnp.asarray(data.tau[0, :5], jnp.float32))
+    compiled = [m for m in METHODS if REGISTRY[m].compiled]
+    assert compiled == ["blr"]
+    for method in compiled:
+        cfg = MethodConfig(method=method)
+        params = init(jax.random.PRNGKey(3), cfg)
+        got = adapt_policies(params, sup, jax.random.PRNGKey(1), cfg, 4)
+        want = _adapt_policies(params, sup, jax.random.PRNGKey(1), cfg, 4)
+        assert [np.shape(g) for g in got] == [(1, 938), (1,), (4, 938)]
+        for g, w in zip(got, want):
+            np.testing.assert_allclose(np.asarray(g), np.asarray(w), rtol=1e-5, atol=1e-5)
+
+
 def test_normal_draws_equal_jax_random_normal():
     """Parameter initialisation draws its normals by size class (one compiled program per power of two instead
     of one per shape): the same bits as jax.random.normal, eagerly and under vmap (as init runs for S runs)."""
@@ -689,7 +716,7 @@ def test_blr_task_space_step_is_the_posterior_mode_and_reaches_the_workspace(x64
     nominal, prior, ws, g, log_noise = _task_space_case()
     theta, lam, s2 = blr_task_space(prior, g, log_noise, nominal, ws, noise=3e-3, iters=40)
     last = lambda t: jnp.concatenate([unflatten(t)[2], unflatten(t)[3][None]], 0)[:, -7:]  # noqa: E731
-    grad = jax.grad(_task_space_objective)
+    grad = jax.jit(jax.grad(_task_space_objective))  # the same maths, one program instead of op-by-op dispatch
     g_mode = np.linalg.norm(grad(last(theta), prior, g, log_noise, nominal, ws, 3e-3))
     g_prior = np.linalg.norm(grad(last(prior), prior, g, log_noise, nominal, ws, 3e-3))
     assert g_mode < 1e-5 * g_prior

@@ -642,7 +642,11 @@ class Method(NamedTuple):
     so a run of both trains once (:func:`armfleet.meta.train.meta_train_runs`' ``trained``);
     ``end_noise(params, support, key, cfg) -> m^2``: the variance per coordinate of the end position that the
     method predicts beyond its draws' spread (default: none; blr with its task-space step: what that step's fit
-    leaves, :func:`blr_task_space`)."""
+    leaves, :func:`blr_task_space`); ``compiled``: :func:`adapt_policies` and :func:`end_noise` run as one
+    compiled program per shape (blr: its adaptation is thousands of small operations, the ratio's grid search,
+    the leave-one-out posteriors and the task-space step, which run one by one compiled about 830 programs on a
+    cold ``armfleet adapt``); the other methods adapt operation by operation, as their committed figures were
+    made (compiled, the same maths gives other float roundings)."""
 
     init: object
     adapt: object
@@ -656,6 +660,7 @@ class Method(NamedTuple):
     point: bool = False
     trained_as: str | None = None
     end_noise: object = None
+    compiled: bool = False
 
 
 #: the registry of meta-learners: the paper's four, and ``blr`` (beyond the paper: ours, then a closed-form
@@ -668,7 +673,7 @@ REGISTRY: dict[str, Method] = {
     "blr": Method(_blr_init, _blr_adapt, _decoder_predict, task_latent=True, single_solution=False,
                   sample=_blr_sample, aux_loss=_blr_aux, train_adapt=_ours_adapt,
                   calibrated=("log_ratio", "log_noise"), point=True, trained_as="ours",
-                  end_noise=_blr_end_noise),
+                  end_noise=_blr_end_noise, compiled=True),
 }
 
 
@@ -745,19 +750,36 @@ def end_noise(params: dict, support: Support, key: jax.Array, cfg: MethodConfig)
     """The variance (m^2, per coordinate) of the end position beyond the spread of the method's draws, for the
     key ``adapt`` takes (:attr:`Method.end_noise`; 0 where the method has none): the predictive region of the
     end position is the draws' Gaussian widened by it (:func:`armfleet.eval.metrics.coverage90`)."""
-    fn = REGISTRY[cfg.method].end_noise
-    return 0.0 if fn is None else float(fn(params, support, key, cfg))
+    m = REGISTRY[cfg.method]
+    if m.end_noise is None:
+        return 0.0
+    return float((_end_noise_compiled if m.compiled else m.end_noise)(params, support, key, cfg))
+
+
+@functools.partial(jax.jit, static_argnames=("cfg",))
+def _end_noise_compiled(params, support: Support, key, cfg: MethodConfig):
+    return REGISTRY[cfg.method].end_noise(params, support, key, cfg)
 
 
 def adapt_policies(params: dict, support: Support, key: jax.Array, cfg: MethodConfig, n: int = 20):
     """The adapted policies (P, ...) with their support losses (P,), and the draws (n, ...) whose spread is the
     model's own uncertainty: for most methods both are the n sampled states of :func:`adapt_samples`; for a
-    ``point`` method (blr) the policy is ``adapt``'s one state (the posterior mean) and the draws its n samples."""
+    ``point`` method (blr) the policy is ``adapt``'s one state (the posterior mean) and the draws its n samples.
+    One compiled program for a ``compiled`` method (:class:`Method`)."""
+    if REGISTRY[cfg.method].compiled:
+        return _adapt_policies_compiled(params, support, key, cfg, n)
+    return _adapt_policies(params, support, key, cfg, n)
+
+
+def _adapt_policies(params: dict, support: Support, key: jax.Array, cfg: MethodConfig, n: int):
     draws, losses = adapt_samples(params, support, key, cfg, n)
     if not REGISTRY[cfg.method].point:
         return draws, losses, draws
     state = jax.tree_util.tree_map(lambda a: a[None], adapt(params, support, key, cfg)[0])
     return state, jax.vmap(lambda s: support_loss(params, s, support, cfg))(state), draws
+
+
+_adapt_policies_compiled = functools.partial(jax.jit, static_argnames=("cfg", "n"))(_adapt_policies)
 
 
 __all__ = ["EndTarget", "END_SCALE", "end_loss",
