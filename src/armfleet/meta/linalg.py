@@ -40,29 +40,27 @@ def cholesky(a):
     return jax.lax.fori_loop(0, n, column, jnp.zeros_like(a))
 
 
-def solve_lower(lower, b):
-    """x with L x = b: L (..., n, n) lower triangular, b (..., n, m)."""
-    n = lower.shape[-1]
+def _substitute(tri, b, *, backward: bool):
+    """x with T x = b by substitution, row by row: forward (T lower triangular) or backward (upper)."""
+    n = tri.shape[-1]
 
-    def row(i, x):
-        l_i = _row(lower, i, -2)  # (..., n)
-        xi = (_row(b, i, -2) - jnp.einsum("...k,...km->...m", l_i, x)) / _row(l_i, i, -1)[..., None]
+    def row(t, x):
+        i = n - 1 - t if backward else t
+        t_i = _row(tri, i, -2)  # (..., n); x's rows not yet solved are still zero
+        xi = (_row(b, i, -2) - jnp.einsum("...k,...km->...m", t_i, x)) / _row(t_i, i, -1)[..., None]
         return jax.lax.dynamic_update_index_in_dim(x, xi, i, axis=-2)
 
     return jax.lax.fori_loop(0, n, row, jnp.zeros_like(b))
+
+
+def solve_lower(lower, b):
+    """x with L x = b: L (..., n, n) lower triangular, b (..., n, m)."""
+    return _substitute(lower, b, backward=False)
 
 
 def solve_upper(upper, b):
     """x with U x = b: U (..., n, n) upper triangular, b (..., n, m)."""
-    n = upper.shape[-1]
-
-    def row(t, x):
-        i = n - 1 - t
-        u_i = _row(upper, i, -2)
-        xi = (_row(b, i, -2) - jnp.einsum("...k,...km->...m", u_i, x)) / _row(u_i, i, -1)[..., None]
-        return jax.lax.dynamic_update_index_in_dim(x, xi, i, axis=-2)
-
-    return jax.lax.fori_loop(0, n, row, jnp.zeros_like(b))
+    return _substitute(upper, b, backward=True)
 
 
 def spd_solve(a, b):
