@@ -63,7 +63,7 @@ def test_meta_gradient_is_second_order_and_matches_finite_differences(x64):
     rng = np.random.default_rng(7)  # NumPy's draws: no program to compile per parameter shape
     direction = jax.tree_util.tree_map(lambda a: jnp.asarray(rng.normal(size=a.shape), a.dtype), params)
     dot = lambda a, b: sum(jnp.vdot(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))  # noqa: E731
-    h = 1e-8  # small enough not to cross a ReLU kink of the 480 hidden units (1e-6 does, by 0.5%)
+    h = 1e-8  # small enough not to cross a ReLU kink of the 480 hidden units (1e-6 does: 0.4% off, measured)
     plus = jax.tree_util.tree_map(lambda p, d: p + h * d, params, direction)
     minus = jax.tree_util.tree_map(lambda p, d: p - h * d, params, direction)
     fd = (loss(plus, exact) - loss(minus, exact)) / (2 * h)
@@ -597,9 +597,9 @@ def test_jitted_decoders_and_encoder_give_the_eager_bits(tiny_fleet):
 
 def test_a_compiled_adaptation_is_the_operation_by_operation_one_to_float_rounding(tiny_fleet):
     """blr adapts as one compiled program (Method.compiled: about 830 programs one operation at a time made a
-    cold `armfleet adapt` 3.4x slower): the policies, losses and draws of adapt_policies are those of the same
+    cold `armfleet adapt` 3x slower): the policies, losses and draws of adapt_policies are those of the same
     function run operation by operation, to float rounding (XLA fuses and orders the compiled program's sums
-    otherwise; measured 1.5e-6 at most on decoder weights of order 1)."""
+    otherwise: about 1e-6 on decoder weights of order 1, measured)."""
     from armfleet.meta import REGISTRY, adapt_policies
     from armfleet.meta.methods import _adapt_policies
 
