@@ -30,6 +30,13 @@ def _support(key, k=5, dtype=jnp.float64):
     return Support(jax.random.normal(ka, (k, 6), dtype), jax.random.normal(kt, (k, 98), dtype))
 
 
+def _direction(tree, seed):
+    """A random direction shaped like ``tree`` for a finite-difference check, drawn by NumPy (jax.random.normal
+    compiles one program per parameter shape)."""
+    rng = np.random.default_rng(seed)
+    return jax.tree_util.tree_map(lambda a: jnp.asarray(rng.normal(size=a.shape), a.dtype), tree)
+
+
 def test_decoder_has_the_papers_938_parameters():
     assert N_PARAMS == 938 == init_decoder(jax.random.PRNGKey(0)).size
 
@@ -60,8 +67,7 @@ def test_meta_gradient_is_second_order_and_matches_finite_differences(x64):
 
     grad = jax.jit(jax.grad(loss), static_argnums=1)(params, exact)
     grad_first = jax.jit(jax.grad(loss), static_argnums=1)(params, first)
-    rng = np.random.default_rng(7)  # NumPy's draws: no program to compile per parameter shape
-    direction = jax.tree_util.tree_map(lambda a: jnp.asarray(rng.normal(size=a.shape), a.dtype), params)
+    direction = _direction(params, 7)
     dot = lambda a, b: sum(jnp.vdot(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))  # noqa: E731
     h = 1e-8  # small enough not to cross a ReLU kink of the 480 hidden units (1e-6 does: 0.4% off, measured)
     plus = jax.tree_util.tree_map(lambda p, d: p + h * d, params, direction)
@@ -408,8 +414,7 @@ def test_end_loss_is_the_squared_task_space_miss_and_its_meta_gradient_matches_f
         return task_loss(p, support, query, weight, jax.random.PRNGKey(5), cfg, 5e-3, target, 1.0)
 
     grad = jax.jit(jax.grad(loss))(params)
-    rng = np.random.default_rng(7)  # NumPy's draws: no program to compile per parameter shape
-    direction = jax.tree_util.tree_map(lambda a: jnp.asarray(rng.normal(size=a.shape), a.dtype), params)
+    direction = _direction(params, 7)
     h = 1e-8
     plus = jax.tree_util.tree_map(lambda p, d: p + h * d, params, direction)
     minus = jax.tree_util.tree_map(lambda p, d: p - h * d, params, direction)
