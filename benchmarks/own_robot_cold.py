@@ -12,28 +12,27 @@ import importlib.util
 import os
 import shlex
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-BIN = Path(sys.executable).parent
 
 
-def readme_commands() -> list[str]:
+def _test_readme():
     spec = importlib.util.spec_from_file_location("test_readme", ROOT / "tests" / "test_readme.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    return module.section_commands("Your own robot")
+    return module
 
 
-def timed(command: str, cwd: Path, env: dict) -> float:
-    argv = shlex.split(command)
-    argv[0] = sys.executable if argv[0] == "python" else str(BIN / argv[0])
+README = _test_readme()  # its section_commands (the README's commands) and run_in (one of them, as written)
+
+
+def timed(command: str, cwd: Path) -> float:
     t = time.perf_counter()
-    proc = subprocess.run(argv, cwd=cwd, env=env, capture_output=True, text=True)
+    proc = README.run_in(cwd, command)
     seconds = time.perf_counter() - t
     if proc.returncode != 0:
         sys.exit(f"{command}: rc {proc.returncode}: {proc.stderr.strip().splitlines()[-1]}")
@@ -41,22 +40,22 @@ def timed(command: str, cwd: Path, env: dict) -> float:
 
 
 def main():
-    commands = readme_commands()
+    commands = README.section_commands("Your own robot")
     with tempfile.TemporaryDirectory(prefix="armfleet-own-robot-") as tmp:
         tmp = Path(tmp)
         shutil.copytree(ROOT / "examples", tmp / "examples")
-        env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(tmp / "xla")}
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = str(tmp / "xla")  # the commands' cache (they inherit it)
         total = 0.0
         print("the README's Your own robot commands, an empty XLA cache:")
         for command in commands:
-            seconds = timed(command, tmp, env)
+            seconds = timed(command, tmp)
             total += seconds
             print(f"  {seconds:6.1f} s  {command.split(' --')[0]}")
         print(f"  {total:6.1f} s  in all")
         adapt = next(c for c in commands if shlex.split(c)[:2] == ["armfleet", "adapt"])
         out = shlex.split(adapt)[shlex.split(adapt).index("--out") + 1]
         shutil.rmtree(tmp / out)
-        print(f"  {timed(adapt, tmp, env):6.1f} s  armfleet adapt again, the cache warm")
+        print(f"  {timed(adapt, tmp):6.1f} s  armfleet adapt again, the cache warm")
 
 
 if __name__ == "__main__":
