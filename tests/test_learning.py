@@ -233,6 +233,33 @@ def test_blr_posterior_is_ridge_regression_toward_the_prior(x64):
         assert dot == pytest.approx(float(fd), rel=1e-5, abs=1e-9)
 
 
+def test_blr_posterior_mean_keeps_float32_accuracy_at_the_weakest_ratio():
+    """At blr's weakest ratio (RATIO_FLOOR, rho = 3e-4), with 4 demonstrations repeated to 5 as the encoder
+    cycles them and each left out in turn as blr's ratio search leaves them out (_leave_one_out), the float32
+    posterior predicts each left-out demonstration within 1e-4 (relative to its largest output) of the float64
+    ridge solution. The bound is 29x the K x K form's largest error on these draws (3.4e-6, measured); the 9 x 9
+    form G^{-1} (rho W0 + H^T T), whose condition number grows as 1 / rho, missed by 7e-4 to 1.3e-2 on them."""
+    from armfleet.meta.methods import RATIO_FLOOR, _leave_one_out
+    from armfleet.models.decoder import unflatten
+
+    rng = np.random.default_rng(0)
+    cycle = np.arange(5) % 4
+    for trial in range(4):
+        alpha, tau = rng.normal(size=(4, 6))[cycle], rng.normal(size=(4, 98))[cycle]
+        phi = 3 * rng.normal(size=N_PARAMS) / np.sqrt(8)  # a decoder with features of several units
+        support = Support(jnp.asarray(alpha, jnp.float32), jnp.asarray(tau, jnp.float32))
+        thetas, _ = jax.jit(_leave_one_out)(jnp.asarray(phi, jnp.float32), support, jnp.float32(RATIO_FLOOR))
+        w1, b1, w2, b2 = unflatten(phi)
+        h = np.concatenate([np.maximum(alpha @ w1 + b1, 0), np.ones((5, 1))], axis=1)
+        w0, rho = np.concatenate([w2, b2[None]]), np.exp(RATIO_FLOOR)
+        for i in range(5):
+            h_i = h * (np.arange(5) != i)[:, None]
+            m = np.linalg.solve(rho * np.eye(9) + h_i.T @ h_i, rho * w0 + h_i.T @ tau)
+            expected = h[i] @ m
+            got = np.asarray(decode(thetas[i], support.alpha[i]), np.float64)
+            assert np.max(np.abs(got - expected)) < 1e-4 * np.max(np.abs(expected)), (trial, i)
+
+
 def test_blr_samples_have_the_posterior_covariance_and_the_nll_trains_only_the_noise(x64):
     """Draws of blr_sample have mean M and covariance sigma_j^2 G^{-1} (4000 draws: the tolerance is about 6
     standard errors of the estimates); the predictive NLL has zero gradient in everything but the noise scales,

@@ -307,16 +307,30 @@ def blr_posterior(phi, support: Support, log_ratio, weights=None):
 
     and the predictive tau_j(alpha) ~ N(h(alpha) M_j, sigma_j^2 (1 + h(alpha) G^{-1} h(alpha)^T)).
     The mean depends on the prior-to-noise ratio rho = exp(log_ratio) only; the noise scales sigma_j (98,)
-    set the spread (:func:`blr_predictive_nll` learns them). A 9 x 9 solve per task, differentiable: rho is
-    meta-learned through it. Returns the posterior mean parameters theta (938,) (W1, b1 as generated,
-    [W2; b2] = M) and G (9, 9).
+    set the spread (:func:`blr_predictive_nll` learns them). Differentiable: rho is meta-learned through it.
+
+    M is computed in its equal K x K form (the push-through identity G^{-1} H^T = H^T (rho I + H H^T)^{-1}):
+
+        M = W0 + H^T (rho I + H H^T)^{-1} (T - H W0).
+
+    G's condition number grows as 1 / rho (H^T H has rank K - 1 or K of 9), and in float32 the 9 x 9 form
+    missed the float64 mean by up to 10% of the leave-one-out miss at blr's weakest ratio (RATIO_FLOOR), which
+    moved :func:`blr_task_ratio`'s choice on 2 of the README example's 6 support sets (an experiment, the
+    README's reaching section). rho I + H H^T stays as well conditioned as H H^T; where a demonstration is
+    repeated (fewer than 5, cycled by the encoder) its one ill-conditioned direction is the difference of two
+    equal rows, which H^T maps to zero. Returns the posterior mean parameters theta (938,) (W1, b1 as
+    generated, [W2; b2] = M) and G (9, 9), the posterior's precision up to sigma_j^2.
     """
     from armfleet.models.decoder import unflatten
 
     w1, b1, w2, b2 = unflatten(phi)
     g, h = blr_gram(w1, b1, support, log_ratio, weights)
     w0 = jnp.concatenate([w2, b2[None]], axis=0)  # (9, 98)
-    m = spd_solve(g, jnp.exp(log_ratio) * w0 + h.T @ support.tau)
+    resid = support.tau - h @ w0  # (K, 98); a left-out row of H is zero, so is its row here
+    if weights is not None:
+        resid = resid * weights
+    dual = jnp.exp(log_ratio) * jnp.eye(h.shape[0], dtype=h.dtype) + h @ h.T  # (K, K)
+    m = w0 + h.T @ spd_solve(dual, resid)
     theta = jnp.concatenate([w1.ravel(), b1, m[:-1].ravel(), m[-1]])
     return theta, g
 
