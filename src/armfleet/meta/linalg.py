@@ -1,5 +1,5 @@
-"""Small symmetric positive-definite solves (blr's 9 x 9 posterior systems, its task-space step's 63 x 63 one)
-in plain XLA operations.
+"""Small symmetric positive-definite solves (blr's posterior systems: K x K for its mean, 9 x 9 for its draws and
+variances; its task-space step's 63 x 63 one) in plain XLA operations.
 
 jaxlib's batched LAPACK calls (``jnp.linalg.solve``, ``cholesky``) run their batch on a thread pool of their own;
 inside the vmapped meta-training step (runs x tasks) that pool was measured to deadlock on this machine (every

@@ -387,8 +387,9 @@ def blr_noise_scale(theta, support: Support, log_ratio, log_noise):
 
 
 #: blr's per-task ratio search (:func:`blr_task_ratio`): RATIO_STEPS log-ratios from the calibrated one down in
-#: steps of RATIO_STEP; none below RATIO_FLOOR (rho = 3e-4: G = rho I + H^T H is then as ill-conditioned as float32
-#: allows, and the posterior mean has converged to the least change of W0 that interpolates the demonstrations)
+#: steps of RATIO_STEP; none below RATIO_FLOOR (rho = 3e-4: G = rho I + H^T H, which blr's draws and predictive
+#: variances factorise, is then as ill-conditioned as float32 allows, and the posterior mean, computed in its
+#: better-conditioned K x K form, has converged to the least change of W0 that interpolates the demonstrations)
 RATIO_STEP, RATIO_STEPS, RATIO_FLOOR = 0.5, 25, -8.0
 
 
