@@ -315,8 +315,8 @@ def blr_posterior(phi, support: Support, log_ratio, weights=None):
 
     G's condition number grows as 1 / rho (H^T H has rank K - 1 or K of 9), and in float32 the 9 x 9 form
     missed the float64 mean by up to 10% of the leave-one-out miss at blr's weakest ratio (RATIO_FLOOR), which
-    moved :func:`blr_task_ratio`'s choice on 2 of the README example's 6 support sets (an experiment, the
-    README's reaching section). rho I + H H^T stays as well conditioned as H H^T; where a demonstration is
+    moved :func:`blr_task_ratio`'s choice on 2 of the README example's 6 support sets (an experiment: the
+    README's Results section). rho I + H H^T stays as well conditioned as H H^T; where a demonstration is
     repeated (fewer than 5, cycled by the encoder) its one ill-conditioned direction is the difference of two
     equal rows, which H^T maps to zero. Returns the posterior mean parameters theta (938,) (W1, b1 as
     generated, [W2; b2] = M) and G (9, 9), the posterior's precision up to sigma_j^2.
@@ -326,8 +326,8 @@ def blr_posterior(phi, support: Support, log_ratio, weights=None):
     w1, b1, w2, b2 = unflatten(phi)
     g, h = blr_gram(w1, b1, support, log_ratio, weights)
     w0 = jnp.concatenate([w2, b2[None]], axis=0)  # (9, 98)
-    resid = support.tau - h @ w0  # (K, 98); a left-out row of H is zero, so is its row here
-    if weights is not None:
+    resid = support.tau - h @ w0  # (K, 98)
+    if weights is not None:  # a left-out demonstration: its row of H is zero, and so is its residual
         resid = resid * weights
     dual = jnp.exp(log_ratio) * jnp.eye(h.shape[0], dtype=h.dtype) + h @ h.T  # (K, K)
     m = w0 + h.T @ spd_solve(dual, resid)
