@@ -6,6 +6,10 @@ Usage: python benchmarks/meta_step.py [--method ours|maml|versa|avi|blr] [--meta
 Synthetic data of the paper's shapes (400 robots x 200 trajectories). --runs S times S independent trainings
 vmapped in one step (as `armfleet reproduce` runs the splits of a scenario). Prints ms_per_step, and for ours
 with --runs 1 the minimal implementation's ms_per_step and the ratio real / minimal (the goal: <= 1.2).
+Timing: --rounds R rounds, each timing --steps calls of every step in turn (real, real in chunks, minimal), so
+that a drift in the machine's speed falls on all of them alike; each figure is the median over the rounds, and the
+ratio is the median of the rounds' own ratios, printed with their range (one block each had given 1.00 and 1.33 in
+two runs of the same code on a shared 2-vCPU machine).
 
 The minimal step is ours of Eq. 4 written from the paper with nothing of armfleet but the data: sample B robots
 and for each 5 support + Q query trajectories, z ~ q(z | support) (encoder 490 -> 128 -> 64 -> 32 -> 4),
@@ -78,14 +82,18 @@ def minimal_ours_step(data, cfg: TrainConfig, n_query: int):
     return opt, step
 
 
-def timed(step_fn, steps: int) -> float:
-    """ms per call of ``step_fn(i) -> array`` after 5 warm-up calls (compilation)."""
+def warm(step_fn):
+    """5 calls of ``step_fn(i) -> array`` (the first compiles)."""
     for i in range(5):
         out = step_fn(i)
     out.block_until_ready()
+
+
+def timed(step_fn, steps: int, start: int = 100) -> float:
+    """ms per call of ``step_fn(i) -> array`` over ``steps`` calls from ``i = start``."""
     t = time.perf_counter()
-    for i in range(steps):
-        out = step_fn(100 + i)
+    for i in range(start, start + steps):
+        out = step_fn(i)
     out.block_until_ready()
     return 1000 * (time.perf_counter() - t) / steps
 
@@ -96,6 +104,7 @@ def main():
     parser.add_argument("--meta-batch", type=int, default=32)
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--runs", type=int, default=1)
+    parser.add_argument("--rounds", type=int, default=7, help="interleaved timing rounds (module docstring)")
     parser.add_argument("--end-weight", type=float, default=TrainConfig.end_weight,
                         help="weight of the task-space term (0: the paper's loss alone)")
     args = parser.parse_args()
@@ -116,32 +125,52 @@ def main():
         box[0], loss = step(box[0], i)
         return loss
 
-    ms = timed(real, args.steps)
-
     def chunk(i):  # as meta_train_runs runs them: STEP_CHUNK steps in one call
         box[0], losses = step(box[0], i * STEP_CHUNK, STEP_CHUNK)
         return losses
 
-    ms_chunked = timed(chunk, max(1, args.steps // STEP_CHUNK)) / STEP_CHUNK
-    print(f"method={args.method} meta_batch={args.meta_batch} runs={args.runs} end_weight={args.end_weight}")
-    print(f"ms_per_step={ms:.3f}  (one step per call)")
-    print(f"ms_per_step_in_chunks={ms_chunked:.3f}  ({STEP_CHUNK} steps per call, as meta_train_runs runs them)")
-    if args.method != "ours" or args.runs != 1:
+    timings = {"real": real, "chunks": chunk}
+    with_minimal = args.method == "ours" and args.runs == 1
+    if with_minimal:
+        timings["minimal"] = minimal_step(data, home, half, cfg)
+    for fn in timings.values():
+        warm(fn)
+    chunk_calls = max(1, args.steps // STEP_CHUNK)
+    rounds = {name: [] for name in timings}
+    for r in range(args.rounds):
+        start = 100 + r * args.steps
+        rounds["real"].append(timed(real, args.steps, start))
+        rounds["chunks"].append(timed(chunk, chunk_calls, start) / STEP_CHUNK)
+        if with_minimal:
+            rounds["minimal"].append(timed(timings["minimal"], args.steps, start))
+    med = {name: float(np.median(v)) for name, v in rounds.items()}
+    print(f"method={args.method} meta_batch={args.meta_batch} runs={args.runs} end_weight={args.end_weight} "
+          f"rounds={args.rounds} steps={args.steps}")
+    print(f"ms_per_step={med['real']:.3f}  (one step per call; median of the rounds)")
+    print(f"ms_per_step_in_chunks={med['chunks']:.3f}  ({STEP_CHUNK} steps per call, as meta_train_runs runs them)")
+    if not with_minimal:
         return
+    print(f"minimal_ms_per_step={med['minimal']:.3f}")
+    for name, label in (("real", "one step per call"), ("chunks", "in chunks")):
+        ratios = np.asarray(rounds[name]) / np.asarray(rounds["minimal"])
+        print(f"ratio_{name}_over_minimal={np.median(ratios):.2f}  ({label}; "
+              f"rounds {ratios.min():.2f}-{ratios.max():.2f}; goal <= 1.2)")
+
+
+def minimal_step(data, home, half, cfg: TrainConfig):
+    """``i -> loss``: one step of the minimal implementation per call, its state kept inside."""
     arrays = (jnp.asarray(data.alpha), jnp.asarray(data.tau),
               jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), data.kin),
               jnp.asarray(home, jnp.float32), jnp.asarray(half, jnp.float32), jnp.asarray(data.ends, jnp.float32))
     opt, mstep = minimal_ours_step(arrays, cfg, cfg.query)
-    params = init(jax.random.PRNGKey(0), method)
+    params = init(jax.random.PRNGKey(0), MethodConfig(method="ours"))
     mstate = [params, opt.init(params)]
 
     def minimal(i):
         mstate[0], mstate[1], loss = mstep(mstate[0], mstate[1], jax.random.PRNGKey(i))
         return loss
 
-    ms_min = timed(minimal, args.steps)
-    print(f"minimal_ms_per_step={ms_min:.3f}")
-    print(f"ratio_real_over_minimal={ms / ms_min:.2f}  (goal <= 1.2)")
+    return minimal
 
 
 if __name__ == "__main__":
