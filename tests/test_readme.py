@@ -1,6 +1,7 @@
 """The README's shell blocks, run as written: "Your own robot" with the model that ships (default suite), the Quick
 start's main job (slow: about 3 minutes)."""
 
+import json
 import re
 import shlex
 import shutil
@@ -69,6 +70,14 @@ def test_quick_start_main_job_runs_as_written(tmp_path):
     out = shlex.split(main_job)[shlex.split(main_job).index("--out") + 1]
     report = (tmp_path / out / "report.md").read_text()
     assert "This is a smoke run" in report and "mean reaching error" in run.stdout
+    # its numbers mean something (issue 9): within a platform and across all four, ours adapted from 5
+    # demonstrations misses by well under half of what the unadapted decoder misses (measured 4.5 and 3.7 cm
+    # against 17.4 on one seed); the left-out platform (c) is the hard case at this training length
+    scenarios = json.loads((tmp_path / out / "results.json").read_text())["scenarios"]
+    for scenario in ("a", "b"):
+        got = scenarios[scenario]["methods"]
+        assert {"ours", "maml", "no_adapt", "oracle"} <= set(got), scenario
+        assert got["ours"]["mean_cm"] < 0.5 * got["no_adapt"]["mean_cm"], scenario
 
 
 @pytest.mark.slow

@@ -19,10 +19,11 @@ ARMFLEET = str(Path(sys.executable).with_name("armfleet"))
 # the whole protocol at toy size: these tests check the pipeline's structure, resumption and files, not accuracy
 # (one novel robot per platform: 4 test robots in every scenario)
 TINY = ["--preset", "quick", "--per-platform", "22", "--targets", "24", "--epochs", "2", "--vae-steps", "200",
-        "--em-iterations", "10", "--oracle-steps", "100", "--n-test", "1", "--scenarios", "a,b,c,d10,d20"]
+        "--em-iterations", "10", "--oracle-steps", "100", "--n-test", "1", "--scenarios", "a,b,c,d10,d20",
+        "--methods", "ours,maml,versa,avi"]  # every method: the quick preset itself runs ours and MAML
 TINY_OPTIONS = {"preset": "quick", "per_platform": 22, "targets": 24, "epochs": 2, "vae_steps": 200,
                 "em_iterations": 10, "oracle_steps": 100, "n_test": 1,
-                "scenarios": "a,b,c,d10,d20"}  # TINY as the CLI's dataclass reads it
+                "scenarios": "a,b,c,d10,d20", "methods": "ours,maml,versa,avi"}  # TINY as the CLI reads it
 
 
 def test_mean_ci95():

@@ -21,8 +21,9 @@ from armfleet.io import check_directory, is_resumable
 
 @dataclasses.dataclass(frozen=True)
 class Reproduce:
-    """Run scenarios (a)-(d) for ours, MAML, VERSA, AVI (and blr on request), no-adaptation and oracle; write
-    results and report. An interrupted run resumes where it stopped when run again with the same options."""
+    """Run scenarios (a)-(d) for ours and the baselines (MAML, VERSA, AVI; blr), no-adaptation, the oracle and
+    calibrated IK; write results and report. An interrupted run resumes where it stopped when run again with the
+    same options."""
 
     out: Path
     """the run directory: new, or an earlier run of the same options, which resumes where it stopped"""
@@ -32,11 +33,11 @@ class Reproduce:
     options below are the reaching experiment's, except --preset, --seed, --seeds, --methods and --overwrite"""
     preset: Literal["quick", "paper", "tiny"] = "quick"
     """quick: a smoke run of the whole protocol at reduced size (4 x 24 robots, 150 epochs, one training seed,
-    scenarios a, b, c, d20; about 2 min on 2 cores; its numbers say nothing about the method); paper: the paper's
-    sizes (400 robots, 200 targets, 1000 epochs; 3 training seeds, scenarios a, b, c, d20, the ablation; about 45
-    min on 2 cores, see results/paper/report.md); with --experiment picking the sizes of
-    armfleet.picking.PICKING_PRESETS (quick a few minutes, paper about 35 on 2 cores; tiny: the tests' toy run,
-    picking only)"""
+    scenarios a, b, c, d20, ours and MAML; about 1.5 min on 2 cores; its numbers say nothing about the method);
+    paper: the paper's sizes (400 robots, 200 targets, 1000 epochs; 3 training seeds, scenarios a, b, c, d20, the
+    paper's four methods and blr, the ablation; 30-45 min on 2 cores, see results/paper/report.md);
+    with --experiment picking the sizes of armfleet.picking.PICKING_PRESETS
+    (quick a few minutes, paper about 35 min on 2 cores; tiny: the tests' toy run, picking only)"""
     per_platform: Annotated[int | None, tyro.conf.arg(metavar="INT")] = None
     """override the preset's robots per platform"""
     targets: Annotated[int | None, tyro.conf.arg(metavar="INT")] = None
@@ -52,7 +53,8 @@ class Reproduce:
     oracle_steps: Annotated[int | None, tyro.conf.arg(metavar="INT")] = None
     """override the preset's Adam steps of the oracle decoders (fitted with early stopping on a held-out part)"""
     methods: Annotated[str | None, tyro.conf.arg(metavar="LIST")] = None
-    """comma-separated subset of ours,maml,versa,avi (the default: the paper's four), and blr"""
+    """comma-separated subset of ours,maml,versa,avi,blr (default: the preset's; quick: ours,maml; paper: the
+    paper's four and blr)"""
     scenarios: Annotated[str | None, tyro.conf.arg(metavar="LIST")] = None
     """comma-separated subset of a,b,c,d10,d20"""
     ablation: Annotated[str | None, tyro.conf.arg(metavar="LIST")] = None

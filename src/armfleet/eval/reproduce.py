@@ -208,14 +208,19 @@ PRESETS = {
     # reference targets, 150 epochs at meta-batch 8 and learning rate 1e-3, 2 novel robots per platform; the
     # paper preset's scenarios (a, b, c, d20), and as there a budget of its own for the transfer scenarios (300
     # steps, a fifth of d20's 150 epochs; d20 ours 3.94 -> 9.12 cm on its one seed): a smoke run of the whole
-    # protocol, far too short a training for the paper's numbers
+    # protocol, far too short a training for the paper's numbers. Its methods: ours and MAML (the framework ours
+    # extends; --methods ours,maml,versa,avi adds the other two). Measured from an empty XLA cache on a 2-vCPU
+    # machine, back to back: the paper's four 127.8 / 122.0 s, ours and MAML 86.9 s, ours alone 88.1 / 83.7 s, the
+    # same digits for ours each time (the grid's two workers train ours and MAML side by side; VERSA and AVI are a
+    # third and fourth method program each, about 35 s). A smoke run's baseline rows, one seed of a toy training,
+    # say nothing of the methods; their code runs in the tests (test_reproduce's tiny run has all four)
     "quick": ReproduceConfig(
         data=GenerateConfig(per_platform=24, targets=TargetConfig(count=60)),
         vae=VAEConfig(steps=2000),
         policy=PolicyConfig(iterations=150),
         train=TrainConfig(epochs=150, meta_batch=8, learning_rate=1e-3),
         n_test=2, held_out_goals=50, oracle=OracleConfig(steps=3000, check_every=250), reference_targets=500,
-        scenarios=("a", "b", "c", "d20"), transfer_max_steps=300,
+        scenarios=("a", "b", "c", "d20"), transfer_max_steps=300, methods=("ours", "maml"),
     ),
 }
 
