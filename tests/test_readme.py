@@ -71,7 +71,7 @@ def test_quick_start_main_job_runs_as_written(tmp_path):
     report = (tmp_path / out / "report.md").read_text()
     assert "This is a smoke run" in report and "mean reaching error" in run.stdout
     # its numbers mean something (issue 9): within a platform and across all four, ours adapted from 5
-    # demonstrations misses by well under half of what the unadapted decoder misses (measured 4.5 and 3.7 cm
+    # demonstrations misses by under half of what the unadapted decoder misses (measured 4.5 and 3.7 cm
     # against 17.4 on one seed); the left-out platform (c) is the hard case at this training length
     scenarios = json.loads((tmp_path / out / "results.json").read_text())["scenarios"]
     for scenario in ("a", "b"):
