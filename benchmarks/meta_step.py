@@ -129,20 +129,17 @@ def main():
         box[0], losses = step(box[0], i * STEP_CHUNK, STEP_CHUNK)
         return losses
 
-    timings = {"real": real, "chunks": chunk}
+    # name -> (i -> loss, calls per round, steps per call)
+    timings = {"real": (real, args.steps, 1), "chunks": (chunk, max(1, args.steps // STEP_CHUNK), STEP_CHUNK)}
     with_minimal = args.method == "ours" and args.runs == 1
     if with_minimal:
-        timings["minimal"] = minimal_step(data, home, half, cfg)
-    for fn in timings.values():
+        timings["minimal"] = (minimal_step(data, home, half, cfg), args.steps, 1)
+    for fn, _, _ in timings.values():
         warm(fn)
-    chunk_calls = max(1, args.steps // STEP_CHUNK)
     rounds = {name: [] for name in timings}
     for r in range(args.rounds):
-        start = 100 + r * args.steps
-        rounds["real"].append(timed(real, args.steps, start))
-        rounds["chunks"].append(timed(chunk, chunk_calls, start) / STEP_CHUNK)
-        if with_minimal:
-            rounds["minimal"].append(timed(timings["minimal"], args.steps, start))
+        for name, (fn, calls, per_call) in timings.items():
+            rounds[name].append(timed(fn, calls, 100 + r * args.steps) / per_call)
     med = {name: float(np.median(v)) for name, v in rounds.items()}
     print(f"method={args.method} meta_batch={args.meta_batch} runs={args.runs} end_weight={args.end_weight} "
           f"rounds={args.rounds} steps={args.steps}")
