@@ -556,6 +556,22 @@ def test_trainings_of_other_sizes_and_lengths_share_one_step_program(tiny_fleet)
     assert train_step_runs._cache_size() == before + 1
 
 
+@pytest.mark.parametrize("schedule", ["constant", "tail", "cosine"])
+def test_the_optimiser_states_in_one_program_are_the_eager_ones(schedule):
+    """make_step's Adam states of S runs (one compiled program) are the per-leaf eager vmap's: the same leaves,
+    dtypes and weak types, and the same values (zeros and counts), so the training's bits are unchanged."""
+    from armfleet.meta.train import _init_states, optimizer, schedule_steps, step_config
+
+    cfg = TrainConfig(schedule=schedule, meta_batch=4)
+    params = jax.vmap(lambda k: init(k, MethodConfig(method="ours")))(jax.random.split(jax.random.PRNGKey(0), 3))
+    eager = jax.vmap(optimizer(cfg, 40).init)(params)
+    jitted = _init_states(params, cfg=step_config(cfg), total=schedule_steps(cfg, 40))
+    assert jax.tree_util.tree_structure(jitted) == jax.tree_util.tree_structure(eager)
+    for a, b in zip(jax.tree_util.tree_leaves(eager), jax.tree_util.tree_leaves(jitted)):
+        assert (a.dtype, a.shape, a.weak_type) == (b.dtype, b.shape, b.weak_type)
+        np.testing.assert_array_equal(a, b)
+
+
 def test_a_chunk_of_steps_gives_the_bits_of_one_call_per_step(tiny_fleet):
     """meta_train_runs runs up to STEP_CHUNK steps per call (a loop inside one program: one dispatch per chunk).
     Two runs of ours (second order) and of maml, 2 epochs of 19 steps each (one chunk of 32, then 6): params, Adam

@@ -7,8 +7,9 @@ from conftest import ARMFLEET, run_cli, sigkill_when
 
 def test_meta_train_resumes_after_sigkill(trained_model, tmp_path):
     d = trained_model
+    # the shared model's training config at 100 epochs: its compiled step program, loaded from the cache
     args = ["meta-train", "--method", "ours", "--data", d / "data", "--vae", d / "vae", "--epochs", "100",
-            "--meta-batch", "8", "--save-every", "20"]
+            "--meta-batch", "8", "--learning-rate", "1e-3", "--end-weight", "0", "--save-every", "20"]
     killed = tmp_path / "killed"
     proc = subprocess.Popen([ARMFLEET, *map(str, args), "--out", str(killed)], stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)

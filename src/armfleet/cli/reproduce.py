@@ -74,10 +74,10 @@ class Reproduce:
     overwrite: bool = False
     """start afresh in a run directory that holds a run of another config"""
     executor: Literal["processes", "local", "ray"] = "processes"
-    """where the units run (the dataset's shards, then the scenario x method x seed grid; with --experiment picking,
-    the evaluation's physics, 4 units per gripper): processes (--workers worker processes of this machine, default
-    one per core), local (this process, one unit after another) or ray (Ray tasks; pip install ray); the results
-    are the same with each"""
+    """where the units run (the scenario x method x seed grid; the dataset's shards too on a Ray cluster at
+    --address, otherwise in this process on every core; with --experiment picking, the evaluation's physics, 4
+    units per gripper): processes (--workers worker processes of this machine, default one per core), local (this
+    process, one unit after another) or ray (Ray tasks; pip install ray); the results are the same with each"""
     address: Annotated[str | None, tyro.conf.arg(metavar="ADDR")] = None
     """with --executor ray: an existing Ray cluster (auto or HOST:PORT); default a local cluster of --workers"""
     workers: Annotated[int | None, tyro.conf.arg(metavar="INT")] = None

@@ -255,7 +255,12 @@ class Run:
         path = self.out / "data"
         if not (path / "manifest.json").exists():
             self.log("generating the dataset")
-            write_dataset(dataclasses.replace(self.cfg.data, seed=self.cfg.seed), path, executor=self.executor,
+            # on this machine the dataset is generated in this process: its jitted IK and collision checks
+            # already run on every core (threads), and worker processes would each compile the same two programs
+            # again (measured, the quick preset's data from an empty compilation cache: 11.7 s in this process
+            # against 18.4 s in 2 worker processes; the same bits, tests/test_ray.py)
+            executor = LocalExecutor() if self.executor.this_machine else self.executor
+            write_dataset(dataclasses.replace(self.cfg.data, seed=self.cfg.seed), path, executor=executor,
                           progress=lambda stage, done, total: self.progress("data", done, total, "dataset robots"))
         else:
             self.log("dataset: done, skipped")
@@ -617,7 +622,8 @@ def reproduce(out: Path, cfg: ReproduceConfig, *, preset: str, progress=None, lo
               overwrite: bool = False, command: str | None = None, executor: Executor | None = None) -> dict:
     """Run (or resume) every unit and write results.json, report.md and the figures. ``out`` is new, a run
     directory to resume (of the same config; another config only with ``overwrite``), or refused (armfleet.io).
-    ``executor`` runs the dataset's shards and the grid's units (default: this process)."""
+    ``executor`` runs the grid's units (default: this process) and, where it is a cluster of other machines,
+    the dataset's shards (on this machine they run in this process, on every core)."""
     with output_lock(out):
         run = Run(out, cfg, progress=progress, log=log, overwrite=overwrite, executor=executor)
         return _reproduce(run, cfg, preset, command)

@@ -101,6 +101,8 @@ class Schedule:
 
 class Executor(Protocol):
     name: str
+    #: every unit runs on this machine, whose cores this process's jitted chunks already use (``thread_map``)
+    this_machine: bool
 
     def map(self, fn: Callable[..., Any], args: Sequence[tuple], *, describe: Callable[[int], str] = str,
             after: Sequence[int | None] | None = None,
@@ -116,6 +118,7 @@ class LocalExecutor:
     waits for a later one)."""
 
     name = "local"
+    this_machine = True
 
     def map(self, fn, args, *, describe=str, after=None, group=None):
         schedule = Schedule(len(args), after, group)

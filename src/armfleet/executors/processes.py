@@ -36,6 +36,7 @@ class ProcessExecutor:
     """``workers`` worker processes (None: one per core), started for each ``map`` and closed after it."""
 
     name = "processes"
+    this_machine = True
 
     def __init__(self, cfg: ExecutorConfig):
         self.workers = cfg.workers or os.cpu_count() or 1

@@ -29,6 +29,7 @@ class RayExecutor:
     def __init__(self, cfg: ExecutorConfig):
         ray = _ray()
         self.cfg = cfg
+        self.this_machine = cfg.address is None  # a local cluster of --workers CPUs
         if not ray.is_initialized():
             kwargs = {"runtime_env": {"env_vars": WORKER_ENV}, "log_to_driver": False,
                       "include_dashboard": False, "configure_logging": False}

@@ -295,6 +295,14 @@ def train_step_runs(params, opt_state, keys, start, n, data: TaskData, ids, coun
     return jax.lax.fori_loop(0, n, body, (params, opt_state, losses))
 
 
+@partial(jax.jit, static_argnames=("cfg", "total"))
+def _init_states(params, *, cfg: TrainConfig, total: int | None):
+    """The optimiser states of S runs (params with a leading axis S) in one program: zeros, as the eager
+    ``vmap`` gives them, where that was one compiled program per parameter shape (31 in a grid worker of the
+    quick preset, about 1.4 s)."""
+    return jax.vmap(_optimizer(cfg, total).init)(params)
+
+
 def make_step(method: MethodConfig, cfg: TrainConfig, data: TaskData, train_ids, *, keys: jax.Array):
     """The training state of S runs (rows of ``train_ids`` (S, n_train), keys (S,)) and its bound step
     ``step(state, i, n=None) -> (state, losses)``: step i alone (losses (S,)), or with ``n`` (1 <= n <=
@@ -305,7 +313,7 @@ def make_step(method: MethodConfig, cfg: TrainConfig, data: TaskData, train_ids,
     k_init = jax.vmap(lambda k: jax.random.split(k)[0])(keys)
     k_run = jax.vmap(lambda k: jax.random.split(k)[1])(keys)
     params = jax.vmap(lambda k: init(k, method))(k_init)  # eagerly: a jitted init draws other bits
-    opt_state = jax.vmap(optimizer(cfg, n_train).init)(params)
+    opt_state = _init_states(params, cfg=step_config(cfg), total=schedule_steps(cfg, n_train))
     ids, counts, draw = step_ids(cfg, data, train_ids)
     static = {"method": method, "cfg": step_config(cfg), "n_query": n_query, "total": schedule_steps(cfg, n_train),
               "draw": draw}

@@ -21,6 +21,15 @@ PLANNERS = ("auto", "straight", "rrt")
 #: planner codes stored per trajectory
 STRAIGHT, RRT, NONE = 0, 1, -1
 CHUNK = 16  # robots per jitted call of the straight-line check
+#: a call of N <= PAD_GOALS_UP_TO goals per robot is padded to a power of two goals (at least 64), repeating
+#: them: every fleet of up to 128 targets then runs one of two programs (about 5 s each to compile on 2 cores;
+#: the test suite compiled one per target count). A padded goal changes no other goal's codes (tested)
+PAD_GOALS_UP_TO = 128
+
+
+def _goal_columns(n: int) -> int:
+    """The compiled number of goals per robot of a call with n goals."""
+    return max(64, 1 << (n - 1).bit_length()) if n <= PAD_GOALS_UP_TO else n
 
 
 @partial(jax.jit, static_argnames=("cfg", "boxes"))
@@ -57,15 +66,17 @@ def plan_fleet(robots, goals, ik_ok, *, planner: str = "auto", traj: TrajectoryC
     models = stack_models([collision_model(r) for r in robots])
     limits = [np.stack([getattr(r, f) for r in robots]) for f in ("lower", "upper", "velocity", "home")]
 
+    columns = np.arange(_goal_columns(n_t)) % n_t  # the goals, repeated up to the compiled number
+
     def chunk(start):
         idx = np.arange(start, start + CHUNK) % n_r  # fixed chunk shape: wrap around instead of padding
         take = lambda a: jnp.asarray(a[idx], jnp.float32)  # noqa: E731
         code, goal_code = _straight_chunk(
             KinParams(*(take(f) for f in params)), type(models)(*(jnp.asarray(f[idx]) for f in models)),
-            *(take(a) for a in limits), take(goals), traj, boxes,
+            *(take(a) for a in limits), jnp.asarray(goals[idx][:, columns], jnp.float32), traj, boxes,
         )
         keep = slice(0, min(CHUNK, n_r - start))
-        return np.asarray(code)[keep], np.asarray(goal_code)[keep]
+        return np.asarray(code)[keep, :n_t], np.asarray(goal_code)[keep, :n_t]
 
     starts = range(0, n_r, CHUNK)
     for start, (code, goal_code) in zip(starts, thread_map(chunk, starts, threads=threads)):
