@@ -556,18 +556,33 @@ def test_trainings_of_other_sizes_and_lengths_share_one_step_program(tiny_fleet)
     assert train_step_runs._cache_size() == before + 1
 
 
-@pytest.mark.parametrize("schedule", ["constant", "tail", "cosine"])
-def test_the_optimiser_states_in_one_program_are_the_eager_ones(schedule):
-    """make_step's Adam states of S runs (one compiled program) are the per-leaf eager vmap's: the same leaves,
-    dtypes and weak types, and the same values (zeros and counts), so the training's bits are unchanged."""
-    from armfleet.meta.train import _init_states, optimizer, schedule_steps, step_config
+def test_the_optimiser_states_in_one_program_are_the_eager_ones():
+    """make_step's Adam states of S runs (one compiled program) are the per-leaf eager vmap's for every
+    schedule: the same leaves, dtypes and weak types, and the same values (zeros and counts), so the training's
+    bits are unchanged. (A small tree of the meta-parameters' kinds: matrices, vectors, a scalar per run.)"""
+    from armfleet.meta.train import SCHEDULES, _init_states, optimizer, schedule_steps, step_config
 
-    cfg = TrainConfig(schedule=schedule, meta_batch=4)
-    params = jax.vmap(lambda k: init(k, MethodConfig(method="ours")))(jax.random.split(jax.random.PRNGKey(0), 3))
-    eager = jax.vmap(optimizer(cfg, 40).init)(params)
-    jitted = _init_states(params, cfg=step_config(cfg), total=schedule_steps(cfg, 40))
-    assert jax.tree_util.tree_structure(jitted) == jax.tree_util.tree_structure(eager)
-    for a, b in zip(jax.tree_util.tree_leaves(eager), jax.tree_util.tree_leaves(jitted)):
+    params = {"w": jnp.ones((3, 4, 5)), "b": jnp.full((3, 5), 0.5), "inner_lr": jnp.asarray([0.1, 0.2, 0.3])}
+    for schedule in SCHEDULES:
+        cfg = TrainConfig(schedule=schedule, meta_batch=4)
+        eager = jax.vmap(optimizer(cfg, 40).init)(params)
+        jitted = _init_states(params, cfg=step_config(cfg), total=schedule_steps(cfg, 40))
+        assert jax.tree_util.tree_structure(jitted) == jax.tree_util.tree_structure(eager)
+        for a, b in zip(jax.tree_util.tree_leaves(eager), jax.tree_util.tree_leaves(jitted)):
+            assert (a.dtype, a.shape, a.weak_type) == (b.dtype, b.shape, b.weak_type), schedule
+            np.testing.assert_array_equal(a, b)
+
+
+def test_runs_initialised_one_by_one_are_the_vmapped_init_bit_for_bit():
+    """make_step draws each run's initial meta-parameters on its own key (programs that do not depend on the
+    number of runs): the vmapped init's arrays, dtypes and weak types (ours': the encoder's and hypernetwork's
+    layers and the decoder's draws, the kinds every method's init makes)."""
+    from armfleet.meta.train import init_runs
+
+    keys, cfg = jax.random.split(jax.random.PRNGKey(3), 3), MethodConfig(method="ours")
+    vmapped, stacked = jax.vmap(lambda k: init(k, cfg))(keys), init_runs(keys, cfg)
+    assert jax.tree_util.tree_structure(stacked) == jax.tree_util.tree_structure(vmapped)
+    for a, b in zip(jax.tree_util.tree_leaves(vmapped), jax.tree_util.tree_leaves(stacked)):
         assert (a.dtype, a.shape, a.weak_type) == (b.dtype, b.shape, b.weak_type)
         np.testing.assert_array_equal(a, b)
 

@@ -130,7 +130,8 @@ def test_rrt_goes_around_a_box_where_the_straight_path_collides():
 def test_padding_the_goals_of_a_straight_check_changes_no_goals_codes():
     """plan_fleet pads a call of N <= 128 goals per robot to a power of two (at least 64) by repeating them (one
     program for many target counts): every goal's motion and posture codes are those of the unpadded call, over
-    goal postures spread across the joint ranges (every reason: limits, table, self and obstacle collisions)."""
+    goal postures spread across the joint ranges (every reason a dataset's check gives: limits, table and self
+    collisions; datasets have no obstacles)."""
     import jax.numpy as jnp
 
     from armfleet.planning.collision import REASONS, stack_models
@@ -145,7 +146,6 @@ def test_padding_the_goals_of_a_straight_check_changes_no_goals_codes():
     home = np.stack([r.home for r in robots])
     goals = home[:, None] + rng.uniform(-0.6, 0.6, (CHUNK, n, 1)) * (upper - lower)[:, None]
     goals[:, ::3] = rng.uniform(1.5 * lower - 0.5 * upper, upper, (len(range(0, n, 3)), CHUNK, 7)).swapaxes(0, 1)
-    boxes = (Box(center=(0.45, 0.0, 0.3), half_extents=(0.08, 0.3, 0.08)),)
     f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
     params = type(stack_params(robots))(*(f32(f) for f in stack_params(robots)))
     models = stack_models([collision_model(r) for r in robots])
@@ -153,9 +153,9 @@ def test_padding_the_goals_of_a_straight_check_changes_no_goals_codes():
     limits = [f32(np.stack([getattr(r, f) for r in robots])) for f in ("lower", "upper", "velocity", "home")]
     columns = np.arange(_goal_columns(n)) % n
     assert len(columns) == 64
-    unpadded = _straight_chunk(params, models, *limits, f32(goals), TrajectoryConfig(), boxes)
-    padded = _straight_chunk(params, models, *limits, f32(goals[:, columns]), TrajectoryConfig(), boxes)
+    unpadded = _straight_chunk(params, models, *limits, f32(goals), TrajectoryConfig(), ())
+    padded = _straight_chunk(params, models, *limits, f32(goals[:, columns]), TrajectoryConfig(), ())
     for a, b in zip(unpadded, padded):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b)[:, :n])
     seen = {REASONS[c] for codes in unpadded for c in np.unique(np.asarray(codes))}  # the motions' and postures'
-    assert {"ok", "joint_limits", "table_collision", "self_collision", "obstacle_collision"} <= seen, seen
+    assert {"ok", "joint_limits", "velocity_limit", "table_collision", "self_collision"} <= seen, seen

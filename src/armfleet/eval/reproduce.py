@@ -43,7 +43,7 @@ from armfleet.provenance import code_commit
 from armfleet.io import atomic_write_text, is_resumable, output_lock, read_json, start_resumable
 from armfleet.meta import (METHODS, PAPER_METHODS, REGISTRY, EndTarget, MethodConfig, Nominal, OracleConfig, Resume,
                            Support, TrainConfig, Workspace, adapt_policies, decode_many, encode_task, end_noise, init,
-                           meta_train_runs, predict_many, task_data, train_oracle)
+                           meta_train_runs, predict_many, run_params, task_data, train_oracle)
 from armfleet.models import VAEConfig, train_vae
 from armfleet.policy import PolicyConfig
 from armfleet.policy.adapted import save_model
@@ -429,7 +429,7 @@ class Run:
             shutil.rmtree(unit / "resume", ignore_errors=True)
         result = {"per_robot": {}, "curve": [c["loss"] for c in curve], "latents": {}}
         for s, split in enumerate(split_list):
-            p = jax.tree_util.tree_map(lambda a: a[s], params)
+            p = run_params(params, s)
             for r in split.test:
                 sup = self.support(r, seed, labels)
                 k = jax.random.fold_in(jax.random.fold_in(key, 30), robot_id(self.ds.robots[r]))

@@ -9,7 +9,8 @@ from armfleet.meta.methods import (METHODS, PAPER_METHODS, REGISTRY, Method, Met
                                    decode_many, adapt, adapt_policies, adapt_samples, encode_task, init,
                                    inner_step, predict, predict_many, support_loss, task_loss)
 from armfleet.meta.train import (CalibrationConfig, Draw, Resume, TaskData, TrainConfig, calibrate_runs, draw_robots,
-                                 make_step, meta_train, meta_train_runs, padded_ids, query_size, sample_tasks,
+                                 init_runs, make_step, meta_train, meta_train_runs, padded_ids, query_size,
+                                 run_params, sample_tasks,
                                  schedule_steps, step_config, step_ids, train_step_runs)
 
 __all__ = ["CalibrationConfig", "calibrate_runs", "EndTarget", "end_loss", "OracleConfig", "blr_loo_miss",
@@ -22,4 +23,4 @@ __all__ = ["CalibrationConfig", "calibrate_runs", "EndTarget", "end_loss", "Orac
            "meta_train_runs", "Method", "MethodConfig", "predict", "predict_many", "query_size", "Resume",
            "sample_tasks", "Support", "support_loss", "task_data", "task_loss", "TaskData", "train_oracle",
            "train_step_runs", "TrainConfig", "Draw", "draw_robots", "padded_ids", "schedule_steps",
-           "step_config", "step_ids"]
+           "step_config", "step_ids", "init_runs", "run_params"]

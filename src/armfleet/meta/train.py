@@ -295,6 +295,22 @@ def train_step_runs(params, opt_state, keys, start, n, data: TaskData, ids, coun
     return jax.lax.fori_loop(0, n, body, (params, opt_state, losses))
 
 
+def run_params(params: dict, s) -> dict:
+    """Run ``s`` (an index, or an index array) of ``params`` with a leading run axis, sliced on the host and put
+    on the device as it is: the same arrays, where indexing the device arrays compiled a slicing program per
+    parameter shape (32 in a grid worker of the quick preset)."""
+    return jax.tree_util.tree_map(lambda a: jax.device_put(np.asarray(a)[s]), params)
+
+
+def init_runs(keys: jax.Array, method: MethodConfig) -> dict:
+    """The initial meta-parameters of S runs (keys (S,)), stacked on a leading axis: the vmapped ``init``'s bits
+    (tested). Drawn eagerly, as a jitted init draws other bits, and run by run, so that its many small programs
+    do not depend on S (vmapped, every number of runs compiled them again). Stacked on the host and put on the
+    device as it is (``jnp.asarray`` would compile a program per shape to stage it)."""
+    runs = [init(k, method) for k in keys]
+    return jax.tree_util.tree_map(lambda *leaves: jax.device_put(np.stack([np.asarray(a) for a in leaves])), *runs)
+
+
 @partial(jax.jit, static_argnames=("cfg", "total"))
 def _init_states(params, *, cfg: TrainConfig, total: int | None):
     """The optimiser states of S runs (params with a leading axis S) in one program: zeros, as the eager
@@ -312,7 +328,7 @@ def make_step(method: MethodConfig, cfg: TrainConfig, data: TaskData, train_ids,
     n_train = np.asarray(train_ids).shape[-1]
     k_init = jax.vmap(lambda k: jax.random.split(k)[0])(keys)
     k_run = jax.vmap(lambda k: jax.random.split(k)[1])(keys)
-    params = jax.vmap(lambda k: init(k, method))(k_init)  # eagerly: a jitted init draws other bits
+    params = init_runs(k_init, method)
     opt_state = _init_states(params, cfg=step_config(cfg), total=schedule_steps(cfg, n_train))
     ids, counts, draw = step_ids(cfg, data, train_ids)
     static = {"method": method, "cfg": step_config(cfg), "n_query": n_query, "total": schedule_steps(cfg, n_train),
@@ -426,7 +442,7 @@ def meta_train_runs(method: MethodConfig, cfg: TrainConfig, data: TaskData, trai
         if REGISTRY[method.method].trained_as is None:
             raise ConfigError(f"method {method.method!r} is not trained as another method: it trains itself")
         k_init = jax.vmap(lambda k: jax.random.split(k)[0])(keys)
-        own = jax.vmap(lambda k: {n: v for n, v in init(k, method).items() if n not in trained})(k_init)
+        own = {n: v for n, v in init_runs(k_init, method).items() if n not in trained}
         return _calibrated(method, cfg, data, train_ids, keys, {**trained, **own})
     state, step = make_step(method, cfg, data, train_ids, keys=keys)
     steps_per_epoch = max(1, train_ids.shape[1] // cfg.meta_batch)
@@ -480,4 +496,4 @@ def meta_train(method: MethodConfig, cfg: TrainConfig, data: TaskData, train_ids
     single = (lambda m: log({**m, "loss": m["loss"][0]})) if log is not None else None
     params = meta_train_runs(method, cfg, data, np.asarray(train_ids)[None], keys=key[None], log=single,
                              resume=resume)
-    return jax.tree_util.tree_map(lambda a: a[0], params)
+    return run_params(params, 0)

@@ -39,7 +39,7 @@ from armfleet.eval.metrics import mean_ci95
 from armfleet.io import atomic_write_bytes, atomic_write_text, is_resumable, marked_kind, start_resumable
 from armfleet.meta.baselines import best_sample
 from armfleet.meta.methods import METHODS, MethodConfig, Support, adapt_samples, end_keypoints, init, predict_many
-from armfleet.meta.train import TaskData, TrainConfig, meta_train_runs
+from armfleet.meta.train import TaskData, TrainConfig, meta_train_runs, run_params
 from armfleet.models.decoder import decode
 from armfleet.models.normalize import normalize, scales
 from armfleet.models.vae import VAEConfig, encode, init_vae, train_vae
@@ -356,7 +356,7 @@ def meta_train(cfg: PickingConfig, method: str, data: TaskData, key: jax.Array, 
     tail = max(1, len(history) // 10)
     final = np.mean(np.asarray(history[-tail:], np.float64), axis=0)
     chosen = select_restarts(final, cfg.seeds, cfg.restarts)
-    return jax.tree_util.tree_map(lambda a: a[chosen], params), final.reshape(cfg.seeds, cfg.restarts)
+    return run_params(params, chosen), final.reshape(cfg.seeds, cfg.restarts)
 
 
 def demonstrations(robot, data: dict, latents_demo: np.ndarray) -> tuple[Support, np.ndarray]:
@@ -376,7 +376,7 @@ def policy_commands(cfg: PickingConfig, method: str, params, robot, support: Sup
     mcfg = MethodConfig(method=method)
     out = []
     for s in range(cfg.seeds):
-        p = jax.tree_util.tree_map(lambda a: a[s], params)
+        p = run_params(params, s)
         states, losses = adapt_samples(p, support, jax.random.fold_in(key, s), mcfg, n=cfg.samples)
         state = best_sample(states, losses)
         tau = predict_many(p, jax.tree_util.tree_map(lambda a: a[None], state), latents_eval, mcfg)[0]
@@ -479,8 +479,8 @@ class PickingRun:
 
     def method(self, method: str, data: dict, latents: dict):
         ck = self.out / "models" / method
-        template = jax.vmap(lambda k: init(k, MethodConfig(method=method)))(
-            jax.random.split(jax.random.PRNGKey(0), self.cfg.seeds))
+        template = jax.eval_shape(jax.vmap(lambda k: init(k, MethodConfig(method=method))),
+                                  jax.random.split(jax.random.PRNGKey(0), self.cfg.seeds))  # shapes only
         if self._cached(ck, self.method_fp(method)):
             return load_checkpoint(ck, template, kind="picking-meta")
         t = time.perf_counter()
