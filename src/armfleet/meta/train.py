@@ -308,7 +308,7 @@ def init_runs(keys: jax.Array, method: MethodConfig) -> dict:
     do not depend on S (vmapped, every number of runs compiled them again). Stacked on the host and put on the
     device as it is (``jnp.asarray`` would compile a program per shape to stage it)."""
     runs = [init(k, method) for k in keys]
-    return jax.tree_util.tree_map(lambda *leaves: jax.device_put(np.stack([np.asarray(a) for a in leaves])), *runs)
+    return jax.tree_util.tree_map(lambda *leaves: jax.device_put(np.stack(leaves)), *runs)
 
 
 @partial(jax.jit, static_argnames=("cfg", "total"))
@@ -328,11 +328,11 @@ def make_step(method: MethodConfig, cfg: TrainConfig, data: TaskData, train_ids,
     n_train = np.asarray(train_ids).shape[-1]
     k_init = jax.vmap(lambda k: jax.random.split(k)[0])(keys)
     k_run = jax.vmap(lambda k: jax.random.split(k)[1])(keys)
-    params = init_runs(k_init, method)
-    opt_state = _init_states(params, cfg=step_config(cfg), total=schedule_steps(cfg, n_train))
     ids, counts, draw = step_ids(cfg, data, train_ids)
     static = {"method": method, "cfg": step_config(cfg), "n_query": n_query, "total": schedule_steps(cfg, n_train),
               "draw": draw}
+    params = init_runs(k_init, method)
+    opt_state = _init_states(params, cfg=static["cfg"], total=static["total"])
 
     def step(state, i, n=None):
         if n is not None and not 1 <= n <= STEP_CHUNK:

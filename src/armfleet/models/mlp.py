@@ -7,6 +7,8 @@ import math
 import jax
 import jax.numpy as jnp
 
+from armfleet.shapes import size_class
+
 
 def normal(key: jax.Array, shape: tuple[int, ...]) -> jax.Array:
     """``jax.random.normal(key, shape)`` (the default float dtype), bit for bit, drawn as a flat vector of the
@@ -15,7 +17,7 @@ def normal(key: jax.Array, shape: tuple[int, ...]) -> jax.Array:
     one. The bits are the same because threefry's element i does not depend on the array's length
     (``jax_threefry_partitionable``, JAX's default; tested)."""
     n = math.prod(shape)
-    width = max(64, 1 << max(0, n - 1).bit_length())
+    width = size_class(n, least=64)
     return jax.random.normal(key, (width,))[:n].reshape(shape)
 
 

@@ -35,6 +35,7 @@ from armfleet.errors import ConfigError
 from armfleet.picking.scene import AREA_CENTER, GRASP_HEIGHT
 from armfleet.planning.trajectory import min_jerk
 from armfleet.robots.ik import stack_params
+from armfleet.shapes import size_class
 from armfleet.robots.kinematics import KinParams, chain_frames, jacobian_from_frames
 
 #: height of the pre-grasp pose above the grasp point (m)
@@ -88,7 +89,7 @@ PAD_UP_TO = 256
 
 def _rows(n: int) -> int:
     """The compiled batch size of a call of n targets."""
-    return max(8, 1 << (n - 1).bit_length()) if n <= PAD_UP_TO else n
+    return size_class(n, least=8, up_to=PAD_UP_TO)
 
 
 @partial(jax.jit, static_argnames="cfg")

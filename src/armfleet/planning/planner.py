@@ -16,6 +16,7 @@ from armfleet.planning.rrt import RRTConfig, plan_rrt
 from armfleet.planning.trajectory import TrajectoryConfig, check_path, commands, straight_commands
 from armfleet.robots.ik import stack_params
 from armfleet.robots.kinematics import KinParams, chain_frames
+from armfleet.shapes import size_class
 
 PLANNERS = ("auto", "straight", "rrt")
 #: planner codes stored per trajectory
@@ -29,7 +30,7 @@ PAD_GOALS_UP_TO = 128
 
 def _goal_columns(n: int) -> int:
     """The compiled number of goals per robot of a call with n goals."""
-    return max(64, 1 << (n - 1).bit_length()) if n <= PAD_GOALS_UP_TO else n
+    return size_class(n, least=64, up_to=PAD_GOALS_UP_TO)
 
 
 @partial(jax.jit, static_argnames=("cfg", "boxes"))
