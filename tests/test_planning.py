@@ -159,3 +159,46 @@ def test_padding_the_goals_of_a_straight_check_changes_no_goals_codes():
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b)[:, :n])
     seen = {REASONS[c] for codes in unpadded for c in np.unique(np.asarray(codes))}  # the motions' and postures'
     assert {"ok", "joint_limits", "velocity_limit", "table_collision", "self_collision"} <= seen, seen
+
+
+def test_a_small_fleet_shares_its_goals_over_the_rows_of_one_call_with_the_same_codes():
+    """A fleet of fewer than CHUNK robots (a reference robot and its 1,200 goals) has its goals shared out over
+    the CHUNK rows of one call (planner._layout) instead of a row per robot repeated to fill the call: every pair
+    is decided by exactly one row, and its motion and posture codes are those of the row-per-robot call (the
+    layout before), for 1, 3 and 5 robots over goal postures spread across the joint ranges (every reason)."""
+    import jax.numpy as jnp
+
+    from armfleet.planning import straight_check
+    from armfleet.planning.collision import OK, REASONS, stack_models
+    from armfleet.planning.planner import CHUNK, _goal_columns, _layout, _straight_chunk
+    from armfleet.robots import make_fleet, stack_params
+
+    for n_r in (1, 2, 3, 5, 15, 16, 17, 40):
+        for n_t in (1, 7, 16, 60, 129, 1200):
+            robot, goal, real = _layout(n_r, n_t)
+            pairs = robot[:, None] * n_t + goal
+            assert sorted(pairs[real]) == list(range(n_r * n_t)), (n_r, n_t)  # each pair once
+            assert len(robot) <= max(n_r, CHUNK) and goal.shape[1] <= _goal_columns(n_t), (n_r, n_t)  # no wider
+    fleet = make_fleet(("yumi", "gen3", "panda", "baxter"), 2, seed=5)
+    rng = np.random.default_rng(4)
+    n = 60
+    seen = set()
+    for n_r in (1, 3, 5):
+        robots = fleet[:n_r]
+        lower, upper = np.stack([r.lower for r in robots]), np.stack([r.upper for r in robots])
+        home = np.stack([r.home for r in robots])
+        goals = home[:, None] + rng.uniform(-0.6, 0.6, (n_r, n, 1)) * (upper - lower)[:, None]
+        goals[:, ::3] = rng.uniform(1.5 * lower - 0.5 * upper, upper, (len(range(0, n, 3)), n_r, 7)).swapaxes(0, 1)
+        reason, goal_ok = straight_check(robots, goals)
+        idx = np.arange(CHUNK) % n_r  # the layout before: robot i in row i, the rows repeated, every goal a row
+        f32 = lambda a: jnp.asarray(a[idx], jnp.float32)  # noqa: E731
+        models = stack_models([collision_model(r) for r in robots])
+        code, goal_code = _straight_chunk(
+            type(stack_params(robots))(*(f32(f) for f in stack_params(robots))),
+            type(models)(*(jnp.asarray(f[idx]) for f in models)),
+            *(f32(np.stack([getattr(r, f) for r in robots])) for f in ("lower", "upper", "velocity", "home")),
+            jnp.asarray(goals[idx][:, np.arange(_goal_columns(n)) % n], jnp.float32), TrajectoryConfig(), ())
+        np.testing.assert_array_equal(reason, np.asarray(code)[:n_r, :n])
+        np.testing.assert_array_equal(goal_ok, np.asarray(goal_code)[:n_r, :n] == OK)
+        seen |= {REASONS[c] for c in np.unique(reason)}
+    assert {"ok", "joint_limits", "velocity_limit", "table_collision", "self_collision"} <= seen, seen

@@ -33,6 +33,26 @@ def _goal_columns(n: int) -> int:
     return size_class(n, least=64, up_to=PAD_GOALS_UP_TO)
 
 
+def _layout(n_r: int, n_t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The rows of the straight check's calls: row b checks robot ``robot[b]`` at goals ``goal[b]`` (B, C), of
+    which ``real[b]`` (B, C) are the pairs it decides (the rest repeat one of its goals, up to the compiled
+    number). A fleet of at least CHUNK robots is one row per robot with every goal. A smaller one shares each
+    robot's goals out over CHUNK // R rows, so that one call of CHUNK rows checks every pair once (a reference
+    robot's 1,200 goals: 16 rows of 75, where one row of 1,200 repeated 16 times was checked 16 times over), in
+    the program of a fleet of that many goals (the quick preset's reference and dataset share one)."""
+    if n_r >= CHUNK:
+        width = _goal_columns(n_t)
+        return np.arange(n_r), np.tile(np.arange(width) % n_t, (n_r, 1)), np.tile(np.arange(width) < n_t, (n_r, 1))
+    k = CHUNK // n_r  # rows per robot
+    m = -(-n_t // k)  # goals per row (the last rows of a robot may hold fewer, or none)
+    width = _goal_columns(m)
+    j = np.arange(width) % m
+    first = np.arange(k)[:, None] * m  # (k, 1): each row's first goal
+    real = np.tile((np.arange(width) < m) & (first + j < n_t), (n_r, 1))
+    goal = np.tile(np.minimum(first + j, n_t - 1), (n_r, 1))  # a row past the last goal repeats the last one
+    return np.repeat(np.arange(n_r), k), goal, real
+
+
 @partial(jax.jit, static_argnames=("cfg", "boxes"))
 def _straight_chunk(params, model, lower, upper, velocity, home, goals, cfg, boxes):
     """Straight motions home -> goals for a chunk of robots: reason codes of the motion and of the goal posture
@@ -45,6 +65,47 @@ def _straight_chunk(params, model, lower, upper, velocity, home, goals, cfg, box
 
     per_goal = jax.vmap(one, in_axes=(None, None, None, None, None, None, 0))
     return jax.vmap(per_goal)(params, model, lower, upper, velocity, home, goals)
+
+
+def straight_check(robots, goals, *, traj: TrajectoryConfig = TrajectoryConfig(), boxes=(), progress=None,
+                   threads: int | None = None):
+    """The straight motions home -> goals (R, N, 7) of R robots, in the jitted check's float32: the motion's
+    reason codes (R, N) int8 (``collision.REASONS``) and whether the goal posture alone is free (R, N) bool.
+    ``progress(n_robots_done)`` as chunks finish; ``threads`` as in :func:`plan_fleet`. The codes of a pair do
+    not depend on the layout of the calls (:func:`_layout`; tested)."""
+    boxes = tuple(boxes)
+    n_r, n_t = goals.shape[:2]
+    reason = np.full((n_r, n_t), IK_FAILED, dtype=np.int8)
+    goal_ok = np.zeros((n_r, n_t), dtype=bool)
+    params = stack_params(robots)
+    models = stack_models([collision_model(r) for r in robots])
+    if n_r == 0 or n_t == 0:
+        return reason, goal_ok
+    limits = [np.stack([getattr(r, f) for r in robots]) for f in ("lower", "upper", "velocity", "home")]
+    row_robot, row_goal, row_real = _layout(n_r, n_t)
+    n_rows = len(row_robot)
+
+    def chunk(start):
+        rows = np.arange(start, start + CHUNK) % n_rows  # fixed chunk shape: wrap around instead of padding
+        idx = row_robot[rows]
+        take = lambda a: jnp.asarray(a[idx], jnp.float32)  # noqa: E731
+        code, goal_code = _straight_chunk(
+            KinParams(*(take(f) for f in params)), type(models)(*(jnp.asarray(f[idx]) for f in models)),
+            *(take(a) for a in limits), jnp.asarray(goals[idx[:, None], row_goal[rows]], jnp.float32), traj, boxes,
+        )
+        keep = slice(0, min(CHUNK, n_rows - start))
+        return np.asarray(code)[keep], np.asarray(goal_code)[keep]
+
+    starts = range(0, n_rows, CHUNK)
+    for start, (code, goal_code) in zip(starts, thread_map(chunk, starts, threads=threads)):
+        rows = slice(start, start + CHUNK)
+        real = row_real[rows]
+        r, n = np.broadcast_to(row_robot[rows, None], real.shape)[real], row_goal[rows][real]
+        reason[r, n] = code[real]
+        goal_ok[r, n] = goal_code[real] == OK
+        if progress is not None:
+            progress(min(row_robot[min(start + CHUNK, n_rows) - 1] + 1, n_r))
+    return reason, goal_ok
 
 
 def plan_fleet(robots, goals, ik_ok, *, planner: str = "auto", traj: TrajectoryConfig = TrajectoryConfig(),
@@ -60,32 +121,9 @@ def plan_fleet(robots, goals, ik_ok, *, planner: str = "auto", traj: TrajectoryC
         raise ConfigError(f"unknown planner {planner!r}: choose one of {', '.join(PLANNERS)}")
     boxes = tuple(boxes)
     n_r, n_t = goals.shape[:2]
-    reason = np.full((n_r, n_t), IK_FAILED, dtype=np.int8)
-    used = np.full((n_r, n_t), NONE, dtype=np.int8)
-    goal_ok = np.zeros((n_r, n_t), dtype=bool)
-    params = stack_params(robots)
-    models = stack_models([collision_model(r) for r in robots])
+    reason, goal_ok = straight_check(robots, goals, traj=traj, boxes=boxes, progress=progress, threads=threads)
+    used = np.full((n_r, n_t), STRAIGHT, dtype=np.int8)
     limits = [np.stack([getattr(r, f) for r in robots]) for f in ("lower", "upper", "velocity", "home")]
-
-    columns = np.arange(_goal_columns(n_t)) % n_t  # the goals, repeated up to the compiled number
-
-    def chunk(start):
-        idx = np.arange(start, start + CHUNK) % n_r  # fixed chunk shape: wrap around instead of padding
-        take = lambda a: jnp.asarray(a[idx], jnp.float32)  # noqa: E731
-        code, goal_code = _straight_chunk(
-            KinParams(*(take(f) for f in params)), type(models)(*(jnp.asarray(f[idx]) for f in models)),
-            *(take(a) for a in limits), jnp.asarray(goals[idx][:, columns], jnp.float32), traj, boxes,
-        )
-        keep = slice(0, min(CHUNK, n_r - start))
-        return np.asarray(code)[keep, :n_t], np.asarray(goal_code)[keep, :n_t]
-
-    starts = range(0, n_r, CHUNK)
-    for start, (code, goal_code) in zip(starts, thread_map(chunk, starts, threads=threads)):
-        reason[start:start + CHUNK] = code
-        goal_ok[start:start + CHUNK] = goal_code == OK
-        used[start:start + CHUNK] = STRAIGHT
-        if progress is not None:
-            progress(min(start + CHUNK, n_r))
     # float64 commands, so the last command is the IK goal exactly
     traj_out = straight_commands(limits[3][:, None, :], goals, traj)
     collided = np.isin(reason, (TABLE, SELF, OBSTACLE))
