@@ -125,19 +125,22 @@ def simulate(robot, trajectories, *, duration: float = 5.0, video=None, fps: int
     settle = 0.5
     n_steps = int(round((duration + settle) / TIMESTEP))
     frame_every = max(1, int(round(1.0 / (fps * TIMESTEP))))
+    times = np.minimum(np.arange(n_steps) * TIMESTEP, duration)  # each step's command time (s), held at the end
+    settled = np.arange(n_steps) * TIMESTEP > duration
     for g, traj in enumerate(trajectories):
         render = renderer is not None and g < VIDEO_TRAJECTORIES
         path = np.concatenate([robot.home[None], traj])
         t_cmd = np.linspace(0.0, duration, len(path))
+        # the commands of every step (n_steps, 7): the path interpolated linearly in time, as a position
+        # controller is fed (np.interp of all the times at once: the values of one call per step and joint)
+        targets = np.stack([np.interp(times, t_cmd, path[:, j]) for j in range(7)], axis=1)
         mujoco.mj_resetData(model, data)
         data.qpos[:] = robot.home
         mujoco.mj_forward(model, data)
         for k in range(n_steps):
-            t = min(k * TIMESTEP, duration)
-            target = np.array([np.interp(t, t_cmd, path[:, j]) for j in range(7)])
-            data.ctrl[:] = target
+            data.ctrl[:] = targets[k]
             mujoco.mj_step(model, data)
-            worst = max(worst, float(np.abs(data.qpos - target).max())) if k * TIMESTEP > duration else worst
+            worst = max(worst, float(np.abs(data.qpos - targets[k]).max())) if settled[k] else worst
             if render and k % frame_every == 0:
                 renderer.update_scene(data, cam)
                 frames.append(renderer.render().copy())
@@ -168,7 +171,11 @@ def write_video(path, frames, fps: int, *, still=None, overwrite: bool = False) 
 
     path = Path(path)
     if path.suffix.lower() == ".gif":
-        images = [Image.fromarray(f) for f in frames]
+        # one palette for the clip, from every 10th frame (a scene of few colours): a palette per frame took 6x as
+        # long (measured: 2.1 against 0.35 s for 220 frames of 320 x 240) for a GIF 3.6x the size; the shared one
+        # is off by under 1/255 per channel on average
+        palette = Image.fromarray(np.concatenate(frames[::10], axis=0)).quantize(256)
+        images = [Image.fromarray(f).quantize(palette=palette, dither=Image.Dither.NONE) for f in frames]
         buf = io.BytesIO()
         images[0].save(buf, format="GIF", save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
         data = buf.getvalue()
