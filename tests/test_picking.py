@@ -107,14 +107,16 @@ def test_grasp_motions_are_consistent_over_the_picking_area():
 
 
 def test_padding_a_small_ik_batch_changes_no_rows_bits():
-    """pose_ik pads a call of n <= 256 targets to a power of two rows (fewer programs to compile): every row is
-    the one the solver gives for the unpadded batch, bit for bit."""
-    from armfleet.picking.ik import PoseIKConfig, _pose_batch, pose_ik
+    """pose_ik runs a call of n <= 256 targets in chunks of 64 rows (8 where n <= 8), the last one padded (fewer
+    programs to compile): every row is the one the solver gives for the whole unpadded batch, bit for bit (70
+    targets: a chunk of 64, then 6 rows and 58 of padding)."""
+    from armfleet.picking.ik import CHUNK_ROWS, PoseIKConfig, _chunk, _pose_batch, pose_ik
     from armfleet.robots.ik import stack_params
 
+    assert _chunk(70) == CHUNK_ROWS == 64
     robot = picking_robot(0.01)
-    targets = np.array([s.grasp_point for s in sample_scenes(jax.random.PRNGKey(5), 5)]) + [0, 0, 0.04]
-    q0 = robot.home + np.random.default_rng(0).uniform(-0.1, 0.1, (5, 7))
+    targets = np.array([s.grasp_point for s in sample_scenes(jax.random.PRNGKey(5), 70)]) + [0, 0, 0.04]
+    q0 = robot.home + np.random.default_rng(0).uniform(-0.1, 0.1, (70, 7))
     params = jax.tree_util.tree_map(lambda a: a[0], stack_params([robot]))
     limits = [np.float32(getattr(robot, f)) for f in ("home", "lower", "upper")]
     unpadded = _pose_batch(params, np.float32(targets), np.float32(q0), *limits, PoseIKConfig())[0]

@@ -35,7 +35,6 @@ from armfleet.errors import ConfigError
 from armfleet.picking.scene import AREA_CENTER, GRASP_HEIGHT
 from armfleet.planning.trajectory import min_jerk
 from armfleet.robots.ik import stack_params
-from armfleet.shapes import size_class
 from armfleet.robots.kinematics import KinParams, chain_frames, jacobian_from_frames
 
 #: height of the pre-grasp pose above the grasp point (m)
@@ -80,16 +79,19 @@ def _pose_one(params: KinParams, target, q0, home, lower, upper, cfg: PoseIKConf
     return q, jnp.linalg.norm(target - fr.points[-1]), jnp.arccos(jnp.clip(-fr.tip_rot[2, 2], -1.0, 1.0))
 
 
-#: a call of N <= PAD_UP_TO targets is padded to a power of two rows (at least 8), repeating its last row: a tiny
-#: picking run compiled 8 batch sizes, 3.5 s each on 2 cores. A padded row changes no other row's bits at these
-#: sizes (the rows are independent; test_picking checks it); larger batches keep their own size, as before (at
-#: 590 rows and more, measured, XLA's batched code rounds differently from a smaller batch's)
+#: a call of N <= PAD_UP_TO targets runs as one call of SMALL_ROWS rows (N <= 8) or in chunks of CHUNK_ROWS rows,
+#: its last one padded by repeating its last row: two programs for every small call, where a tiny picking run
+#: compiled a program per batch size (3.5 s each on 2 cores; the test suite 7 of them). A row's bits do not
+#: depend on the chunking at these sizes (the rows are independent; measured: batches of 8 to 256 rows equal to
+#: chunks of 64 bit for bit, 3 grippers; test_picking checks it); larger batches keep their own size, as before
+#: (at 590 rows and more, measured, XLA's batched code rounds differently from a smaller batch's)
 PAD_UP_TO = 256
+SMALL_ROWS, CHUNK_ROWS = 8, 64
 
 
-def _rows(n: int) -> int:
-    """The compiled batch size of a call of n targets."""
-    return size_class(n, least=8, up_to=PAD_UP_TO)
+def _chunk(n: int) -> int:
+    """The rows of each compiled call for a call of n targets."""
+    return SMALL_ROWS if n <= SMALL_ROWS else CHUNK_ROWS if n <= PAD_UP_TO else n
 
 
 @partial(jax.jit, static_argnames="cfg")
@@ -107,9 +109,13 @@ def pose_ik(robot, targets, q0=None, *, cfg: PoseIKConfig = PoseIKConfig()):
     q0 = np.broadcast_to(robot.home if q0 is None else np.asarray(q0, np.float64), targets.shape[:1] + (7,))
     params = jax.tree_util.tree_map(lambda a: jnp.asarray(a[0]), stack_params([robot]))
     limits = [jnp.asarray(getattr(robot, f), jnp.float32) for f in ("home", "lower", "upper")]
-    n = len(targets)
-    t, s = (np.concatenate([a, np.repeat(a[-1:], _rows(n) - n, axis=0)]).astype(np.float32) for a in (targets, q0))
-    q = np.asarray(_pose_batch(params, t, s, *limits, cfg)[0][:n], np.float64)
+    n, rows = len(targets), _chunk(len(targets))
+    if n == 0:
+        return np.empty((0, 7)), np.empty(0), np.empty(0)
+    total = -(-n // rows) * rows
+    t, s = (np.concatenate([a, np.repeat(a[-1:], total - n, axis=0)]).astype(np.float32) for a in (targets, q0))
+    q = np.concatenate([np.asarray(_pose_batch(params, t[i:i + rows], s[i:i + rows], *limits, cfg)[0])
+                        for i in range(0, total, rows)])[:n].astype(np.float64)
     fr = chain_frames(robot.kin_params(), q)
     return q, np.linalg.norm(fr.points[:, -1] - targets, axis=-1), np.arccos(np.clip(-fr.tip_rot[:, 2, 2], -1, 1))
 
