@@ -77,10 +77,10 @@ def straight_check(robots, goals, *, traj: TrajectoryConfig = TrajectoryConfig()
     n_r, n_t = goals.shape[:2]
     reason = np.full((n_r, n_t), IK_FAILED, dtype=np.int8)
     goal_ok = np.zeros((n_r, n_t), dtype=bool)
-    params = stack_params(robots)
-    models = stack_models([collision_model(r) for r in robots])
     if n_r == 0 or n_t == 0:
         return reason, goal_ok
+    params = stack_params(robots)
+    models = stack_models([collision_model(r) for r in robots])
     limits = [np.stack([getattr(r, f) for r in robots]) for f in ("lower", "upper", "velocity", "home")]
     row_robot, row_goal, row_real = _layout(n_r, n_t)
     n_rows = len(row_robot)
