@@ -1,4 +1,5 @@
-"""FK poses/s (batch 100k, jitted JAX, float32) and IK solves/s (400 robots x 200 targets style batch).
+"""FK poses/s (batch 100k, jitted JAX, float32) and IK solves/s (400 robots x 200 targets style batch), each the
+best of several runs.
 
 Baselines in the same run: the float64 NumPy FK of ``Robot.fk`` on the same batch; the IK on one thread.
 Usage: python benchmarks/kinematics.py
@@ -41,9 +42,10 @@ def main():
     solve_ik(robots[:4], targets[:10], key=jax.random.PRNGKey(0))  # compile the common shapes
     times = {}
     for threads in (1, None):  # baseline in the same run: one thread (the chunks in sequence, as before)
-        t = time.perf_counter()
-        _, err = solve_ik(robots, targets, key=jax.random.PRNGKey(0), threads=threads)
-        times[threads] = time.perf_counter() - t
+        # the best of 3, as for the FK (a shared 2-core machine's single runs varied by 25%)
+        times[threads] = best_of(lambda: solve_ik(robots, targets, key=jax.random.PRNGKey(0), threads=threads),
+                                 repeats=3)
+    _, err = solve_ik(robots, targets, key=jax.random.PRNGKey(0))
     print(f"ik_solves_per_s={err.size / times[None]:.3e}  ({err.size} solves on {cpu_threads()} threads, success "
           f"{(err <= 1e-3).mean():.4f}; one thread {err.size / times[1]:.3e}, ratio {times[1] / times[None]:.2f}x)")
 
