@@ -40,12 +40,14 @@ def main():
     robots = make_fleet(PLATFORMS, 25, seed=0)
     targets = sample_targets(TargetConfig(count=200), key=jax.random.PRNGKey(1))
     solve_ik(robots[:4], targets[:10], key=jax.random.PRNGKey(0))  # compile the common shapes
-    times = {}
+    times, out = {}, {}
     for threads in (1, None):  # baseline in the same run: one thread (the chunks in sequence, as before)
         # the best of 3, as for the FK (a shared 2-core machine's single runs varied by 25%)
-        times[threads] = best_of(lambda: solve_ik(robots, targets, key=jax.random.PRNGKey(0), threads=threads),
-                                 repeats=3)
-    _, err = solve_ik(robots, targets, key=jax.random.PRNGKey(0))
+        def solve(threads=threads):
+            out["ik"] = solve_ik(robots, targets, key=jax.random.PRNGKey(0), threads=threads)
+
+        times[threads] = best_of(solve, repeats=3)
+    _, err = out["ik"]
     print(f"ik_solves_per_s={err.size / times[None]:.3e}  ({err.size} solves on {cpu_threads()} threads, success "
           f"{(err <= 1e-3).mean():.4f}; one thread {err.size / times[1]:.3e}, ratio {times[1] / times[None]:.2f}x)")
 

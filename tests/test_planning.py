@@ -127,37 +127,55 @@ def test_rrt_goes_around_a_box_where_the_straight_path_collides():
     assert reason[0, 0] == OBSTACLE
 
 
+def _spread_goals(robots, n: int, rng) -> np.ndarray:
+    """Goal postures (R, n, 7) across the joint ranges of ``robots``, every third drawn beyond them: every reason a
+    dataset's straight check gives (limits, table and self collisions; datasets have no obstacles)."""
+    lower, upper = np.stack([r.lower for r in robots]), np.stack([r.upper for r in robots])
+    home = np.stack([r.home for r in robots])
+    goals = home[:, None] + rng.uniform(-0.6, 0.6, (len(robots), n, 1)) * (upper - lower)[:, None]
+    goals[:, ::3] = rng.uniform(1.5 * lower - 0.5 * upper, upper, (len(range(0, n, 3)), len(robots), 7)).swapaxes(0, 1)
+    return goals
+
+
+def _row_call(robots, idx, goals):
+    """The jitted straight check with robot ``idx[b]`` in row b at goals (len(idx), C, 7): (motion, posture)
+    codes, each (len(idx), C)."""
+    import jax.numpy as jnp
+
+    from armfleet.planning.collision import stack_models
+    from armfleet.planning.planner import _straight_chunk
+    from armfleet.robots import stack_params
+
+    f32 = lambda a: jnp.asarray(a[idx], jnp.float32)  # noqa: E731
+    models = stack_models([collision_model(r) for r in robots])
+    codes = _straight_chunk(
+        type(stack_params(robots))(*(f32(f) for f in stack_params(robots))),
+        type(models)(*(jnp.asarray(f[idx]) for f in models)),
+        *(f32(np.stack([getattr(r, f) for r in robots])) for f in ("lower", "upper", "velocity", "home")),
+        jnp.asarray(goals, jnp.float32), TrajectoryConfig(), ())
+    return tuple(np.asarray(c) for c in codes)
+
+
 def test_padding_the_goals_of_a_straight_check_changes_no_goals_codes():
     """plan_fleet pads a call of N <= 128 goals per robot to a power of two (at least 64) by repeating them (one
     program for many target counts): every goal's motion and posture codes are those of the unpadded call, over
     goal postures spread across the joint ranges (every reason a dataset's check gives: limits, table and self
     collisions; datasets have no obstacles)."""
-    import jax.numpy as jnp
-
-    from armfleet.planning.collision import REASONS, stack_models
-    from armfleet.planning.planner import CHUNK, _goal_columns, _straight_chunk
-    from armfleet.robots import make_fleet, stack_params
+    from armfleet.planning.collision import REASONS
+    from armfleet.planning.planner import CHUNK, _goal_columns
+    from armfleet.robots import make_fleet
 
     robots = make_fleet(("yumi", "gen3", "panda", "baxter"), 4, seed=5)
     assert len(robots) == CHUNK
-    rng = np.random.default_rng(4)
     n = 37
-    lower, upper = np.stack([r.lower for r in robots]), np.stack([r.upper for r in robots])
-    home = np.stack([r.home for r in robots])
-    goals = home[:, None] + rng.uniform(-0.6, 0.6, (CHUNK, n, 1)) * (upper - lower)[:, None]
-    goals[:, ::3] = rng.uniform(1.5 * lower - 0.5 * upper, upper, (len(range(0, n, 3)), CHUNK, 7)).swapaxes(0, 1)
-    f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
-    params = type(stack_params(robots))(*(f32(f) for f in stack_params(robots)))
-    models = stack_models([collision_model(r) for r in robots])
-    models = type(models)(*(jnp.asarray(f) for f in models))
-    limits = [f32(np.stack([getattr(r, f) for r in robots])) for f in ("lower", "upper", "velocity", "home")]
+    goals = _spread_goals(robots, n, np.random.default_rng(4))
     columns = np.arange(_goal_columns(n)) % n
     assert len(columns) == 64
-    unpadded = _straight_chunk(params, models, *limits, f32(goals), TrajectoryConfig(), ())
-    padded = _straight_chunk(params, models, *limits, f32(goals[:, columns]), TrajectoryConfig(), ())
+    rows = np.arange(CHUNK)
+    unpadded, padded = _row_call(robots, rows, goals), _row_call(robots, rows, goals[:, columns])
     for a, b in zip(unpadded, padded):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b)[:, :n])
-    seen = {REASONS[c] for codes in unpadded for c in np.unique(np.asarray(codes))}  # the motions' and postures'
+        np.testing.assert_array_equal(a, b[:, :n])
+    seen = {REASONS[c] for codes in unpadded for c in np.unique(codes)}  # the motions' and postures'
     assert {"ok", "joint_limits", "velocity_limit", "table_collision", "self_collision"} <= seen, seen
 
 
@@ -166,12 +184,10 @@ def test_a_small_fleet_shares_its_goals_over_the_rows_of_one_call_with_the_same_
     the CHUNK rows of one call (planner._layout) instead of a row per robot repeated to fill the call: every pair
     is decided by exactly one row, and its motion and posture codes are those of the row-per-robot call (the
     layout before), for 1, 3 and 5 robots over goal postures spread across the joint ranges (every reason)."""
-    import jax.numpy as jnp
-
     from armfleet.planning import straight_check
-    from armfleet.planning.collision import OK, REASONS, stack_models
-    from armfleet.planning.planner import CHUNK, _goal_columns, _layout, _straight_chunk
-    from armfleet.robots import make_fleet, stack_params
+    from armfleet.planning.collision import OK, REASONS
+    from armfleet.planning.planner import CHUNK, _goal_columns, _layout
+    from armfleet.robots import make_fleet
 
     for n_r in (1, 2, 3, 5, 15, 16, 17, 40):
         for n_t in (1, 7, 16, 60, 129, 1200):
@@ -185,20 +201,11 @@ def test_a_small_fleet_shares_its_goals_over_the_rows_of_one_call_with_the_same_
     seen = set()
     for n_r in (1, 3, 5):
         robots = fleet[:n_r]
-        lower, upper = np.stack([r.lower for r in robots]), np.stack([r.upper for r in robots])
-        home = np.stack([r.home for r in robots])
-        goals = home[:, None] + rng.uniform(-0.6, 0.6, (n_r, n, 1)) * (upper - lower)[:, None]
-        goals[:, ::3] = rng.uniform(1.5 * lower - 0.5 * upper, upper, (len(range(0, n, 3)), n_r, 7)).swapaxes(0, 1)
+        goals = _spread_goals(robots, n, rng)
         reason, goal_ok = straight_check(robots, goals)
         idx = np.arange(CHUNK) % n_r  # the layout before: robot i in row i, the rows repeated, every goal a row
-        f32 = lambda a: jnp.asarray(a[idx], jnp.float32)  # noqa: E731
-        models = stack_models([collision_model(r) for r in robots])
-        code, goal_code = _straight_chunk(
-            type(stack_params(robots))(*(f32(f) for f in stack_params(robots))),
-            type(models)(*(jnp.asarray(f[idx]) for f in models)),
-            *(f32(np.stack([getattr(r, f) for r in robots])) for f in ("lower", "upper", "velocity", "home")),
-            jnp.asarray(goals[idx][:, np.arange(_goal_columns(n)) % n], jnp.float32), TrajectoryConfig(), ())
-        np.testing.assert_array_equal(reason, np.asarray(code)[:n_r, :n])
-        np.testing.assert_array_equal(goal_ok, np.asarray(goal_code)[:n_r, :n] == OK)
+        code, goal_code = _row_call(robots, idx, goals[idx][:, np.arange(_goal_columns(n)) % n])
+        np.testing.assert_array_equal(reason, code[:n_r, :n])
+        np.testing.assert_array_equal(goal_ok, goal_code[:n_r, :n] == OK)
         seen |= {REASONS[c] for c in np.unique(reason)}
     assert {"ok", "joint_limits", "velocity_limit", "table_collision", "self_collision"} <= seen, seen

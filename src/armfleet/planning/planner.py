@@ -123,9 +123,8 @@ def plan_fleet(robots, goals, ik_ok, *, planner: str = "auto", traj: TrajectoryC
     n_r, n_t = goals.shape[:2]
     reason, goal_ok = straight_check(robots, goals, traj=traj, boxes=boxes, progress=progress, threads=threads)
     used = np.full((n_r, n_t), STRAIGHT, dtype=np.int8)
-    limits = [np.stack([getattr(r, f) for r in robots]) for f in ("lower", "upper", "velocity", "home")]
     # float64 commands, so the last command is the IK goal exactly
-    traj_out = straight_commands(limits[3][:, None, :], goals, traj)
+    traj_out = straight_commands(np.stack([r.home for r in robots])[:, None, :], goals, traj)
     collided = np.isin(reason, (TABLE, SELF, OBSTACLE))
     # a goal posture that itself collides cannot be planned to: it keeps its collision reason
     todo = np.argwhere(ik_ok & goal_ok & (collided if planner == "auto" else (planner == "rrt")))
