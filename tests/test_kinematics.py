@@ -77,6 +77,28 @@ def test_tool_points_inside_out_equal_the_frames_and_pinocchio(tmp_path, rng):
                                    rtol=0)
 
 
+def test_chain_points_in_components_equal_the_frames_points(rng):
+    """chain_points_xyz (every 3 x 3 product written out, for XLA) gives chain_frames' 9 points: in float64 to
+    rounding, in float32 under jit with the robots' parameters broadcast against a batch of postures (as the
+    straight-motion check calls it) to 2 micrometres."""
+    import jax
+    import jax.numpy as jnp
+
+    from armfleet.robots import chain_points_xyz, stack_params
+
+    robots = make_fleet(PLATFORMS, 2, seed=9)
+    qs = np.stack([random_q(robot, 50, rng) for robot in robots])  # (R, 50, 7)
+    want = np.stack([chain_frames(r.kin_params(), q).points for r, q in zip(robots, qs)])  # (R, 50, 9, 3)
+    for r, robot in enumerate(robots):
+        ours = chain_points_xyz(robot.kin_params(), qs[r], np)
+        got = np.stack([np.stack(np.broadcast_arrays(*p, qs[r][:, 0]), -1)[:, :3] for p in ours], -2)
+        np.testing.assert_allclose(got, want[r], atol=1e-12, rtol=0)
+    per_robot = type(robots[0].kin_params())(*(jnp.asarray(f[:, None], jnp.float32) for f in stack_params(robots)))
+    points = jax.jit(lambda p, q: [jnp.stack(jnp.broadcast_arrays(*pt, q[..., 0]), -1)[..., :3]
+                                   for pt in chain_points_xyz(p, q)])(per_robot, jnp.asarray(qs, jnp.float32))
+    np.testing.assert_allclose(np.stack([np.asarray(p) for p in points], -2), want, atol=2e-6, rtol=0)
+
+
 def test_variants_differ_from_nominal():
     nominal = load("panda")
     variant = make_fleet(["panda"], 1, seed=0)[0]

@@ -95,6 +95,106 @@ def test_jitted_batched_collision_check_equals_numpy(rng):
     assert {OK, TABLE, SELF, OBSTACLE} <= seen  # every code occurred, so each branch was compared
 
 
+def test_posture_reasons_in_components_equal_the_stacked_form_bit_for_bit(rng):
+    """posture_reasons_xyz (one capsule pair at a time, for XLA) gives posture_reasons' codes on the same
+    points, exactly: in float64 NumPy and in float32 under jit, on random postures of every platform with no, one
+    and two boxes (every code occurs)."""
+    import jax
+    import jax.numpy as jnp
+
+    from armfleet.planning import posture_reasons_xyz, stack_models
+    from armfleet.robots import PLATFORMS
+
+    two = (Box(center=(0.45, 0.0, 0.25), half_extents=(0.05, 0.08, 0.05)),
+           Box(center=(0.3, -0.2, 0.1), half_extents=(0.05, 0.05, 0.2)))
+    xyz = lambda p: [[p[..., n, k] for k in range(3)] for n in range(9)]  # noqa: E731
+    robots = [load(name) for name in PLATFORMS]
+    models = [collision_model(robot) for robot in robots]
+    pts = np.stack([[robot.joint_positions(q) for q in rng.uniform(robot.lower, robot.upper, (300, 7))]
+                    for robot in robots])  # (4, 300, 9, 3)
+    per_posture = stack_models([m for m in models for _ in range(pts.shape[1])])  # each posture's robot's model
+    flat = jnp.asarray(pts.reshape(-1, 9, 3), jnp.float32)
+    seen = set()
+    for boxes in ((), two[:1], two):
+        want = np.stack([posture_reasons(p, m, boxes, np) for p, m in zip(pts, models)])
+        got = np.stack([posture_reasons_xyz(xyz(p), m, boxes, np) for p, m in zip(pts, models)])
+        np.testing.assert_array_equal(got, want)
+        stacked, parts = (jax.jit(jax.vmap(lambda p, m, f=f, b=boxes: f(p, m, b, jnp)))(flat, per_posture)
+                          for f in (posture_reasons, lambda p, m, b, xp: posture_reasons_xyz(xyz(p), m, b, xp)))
+        np.testing.assert_array_equal(np.asarray(parts), np.asarray(stacked))
+        seen.update(np.unique(want).tolist())
+    assert {OK, TABLE, SELF, OBSTACLE} <= seen
+
+
+def test_straight_samples_are_the_two_waypoint_paths_samples(rng):
+    """straight_samples writes out sample_path's interpolation of two waypoints: the same bits in float64 NumPy,
+    and under jit in float32 the same to rounding (XLA's fused kernels round differently: the jitted and the
+    eager sample_path differ in the last bit too), for a batch of motions (one of them standing still)."""
+    import jax
+    import jax.numpy as jnp
+
+    from armfleet.planning.trajectory import sample_path, straight_samples
+
+    t = TrajectoryConfig().dense_times()
+    start, goal = rng.uniform(-2, 2, (2, 40, 7))
+    goal[0] = start[0]  # a zero-length path
+    want = np.stack([sample_path(np.stack([a, b]), t) for a, b in zip(start, goal)])
+    np.testing.assert_array_equal(straight_samples(start, goal, t), want)
+    s32, g32 = jnp.asarray(start, jnp.float32), jnp.asarray(goal, jnp.float32)
+    want32 = jax.jit(jax.vmap(lambda a, b: sample_path(jnp.stack([a, b]), t, jnp)))(s32, g32)
+    got32 = jax.jit(lambda a, b: straight_samples(a, b, t, jnp))(s32, g32)
+    np.testing.assert_allclose(np.asarray(got32), np.asarray(want32), atol=5e-7, rtol=0)  # |q| <= 2: 2 ulp
+
+
+def _margin(robot, path, boxes, cfg) -> float:
+    """How close (metres) the motion along ``path``'s dense samples comes to a collision threshold: the smallest
+    |capsule gap|, |height over the table| or |distance to a box - radius|."""
+    from armfleet.planning.collision import TABLE_Z, _pair_index, segment_distance
+    from armfleet.planning.trajectory import sample_path
+
+    i, j = _pair_index()
+    r = robot.link_radius
+    pts = robot.joint_positions(sample_path(path, cfg.dense_times()))  # (K, 9, 3)
+    gaps = [segment_distance(pts[:, i], pts[:, i + 1], pts[:, j], pts[:, j + 1], np) - 2 * r,
+            np.minimum(pts[:, :-1, 2], pts[:, 1:, 2]) - r - TABLE_Z]
+    u = np.linspace(0.0, 1.0, 9)[:, None]
+    for box in boxes:
+        samples = pts[:, :-1, None] + (pts[:, 1:] - pts[:, :-1])[:, :, None] * u  # (K, 8, 9, 3)
+        outside = np.maximum(np.abs(samples - np.asarray(box.center)) - np.asarray(box.half_extents), 0.0)
+        gaps.append(np.linalg.norm(outside, axis=-1) - r)
+    return min(np.abs(g).min() for g in gaps)
+
+
+def test_the_fleets_straight_check_equals_the_float64_path_check(rng):
+    """The fleet's jitted, batched straight-motion check (float32, points in components) against check_path in
+    float64 NumPy (the stacked frames), motion by motion, with and without a box: the same codes, but for
+    motions whose dense samples pass within 0.1 mm of a collision threshold, where float32 may round either
+    way; every code occurs."""
+    from armfleet.planning import straight_check
+    from armfleet.planning.collision import REASONS
+    from armfleet.robots import make_fleet
+
+    robots = make_fleet(("yumi", "gen3", "panda", "baxter"), 1, seed=2)
+    goals = _spread_goals(robots, 45, rng)
+    lower, upper = np.stack([r.lower for r in robots])[:, None], np.stack([r.upper for r in robots])[:, None]
+    goals[:, 1::3] = rng.uniform(lower, upper, (len(robots), 15, 7))  # anywhere in range: table contacts too
+    box = Box(center=(0.45, 0.0, 0.25), half_extents=(0.05, 0.08, 0.05))
+    cfg = TrajectoryConfig()
+    seen = set()
+    for boxes in ((), (box,)):
+        reason, _ = straight_check(robots, goals, boxes=boxes)
+        for r, robot in enumerate(robots):
+            args = (robot.kin_params(), collision_model(robot), robot.lower, robot.upper, robot.velocity, cfg,
+                    boxes, np)
+            for n in range(goals.shape[1]):
+                path = np.stack([robot.home, goals[r, n]])
+                want = check_path(path, *args)
+                assert reason[r, n] == want or _margin(robot, path, boxes, cfg) < 1e-4, (robot.name, n, boxes)
+                seen.add(REASONS[int(want)])
+    every = {"ok", "joint_limits", "velocity_limit", "table_collision", "self_collision", "obstacle_collision"}
+    assert every <= seen, seen
+
+
 def test_velocity_limit_is_checked():
     robot = load("gen3")
     goal = np.clip(robot.home + 2.5, robot.lower, robot.upper)

@@ -2,7 +2,7 @@
 
 XLA's CPU backend runs a small vmapped program (an IK chunk) on about one core, and JAX releases the GIL while
 it runs, so chunks dispatched from a few threads use every core (IK 1.62x on 2 cores; the planner's
-straight-motion check already used both cores, measured: no gain there). A chunk's result is the
+straight-motion check spreads over both cores by itself, and gains 10-20% from the threads). A chunk's result is the
 same program on the same inputs whichever thread runs it, so the output does not depend on the thread count
 (bit for bit; tests/test_robots.py checks it for the IK and the straight-motion check).
 """

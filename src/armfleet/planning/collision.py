@@ -125,6 +125,27 @@ def posture_reasons(points, model: CollisionModel, boxes=(), xp=jnp):
     return xp.where(table, TABLE, xp.where(self_hit, SELF, xp.where(obstacle, OBSTACLE, OK)))
 
 
+def posture_reasons_xyz(points, model: CollisionModel, boxes=(), xp=jnp):
+    """:func:`posture_reasons` of postures given as their 9 points in components (``chain_points_xyz``: a list
+    of 9 ``[x, y, z]``, each of the batch shape): the same rules and arithmetic, one capsule (pair) at a time,
+    so under jit every operation is elementwise over the batch (gathering capsule pairs from stacked points is
+    not). For XLA; NumPy on small batches is faster with the stacked form's fewer calls."""
+    r = model.radius
+    table, self_hit, obstacle = False, False, False
+    for k in range(N_SEGMENTS):
+        table = table | ((xp.minimum(points[k][2], points[k + 1][2]) - r < TABLE_Z) & model.check_table[..., k])
+    for i, j in zip(*_pair_index()):
+        dist = _segment_distance_xyz(points[i], points[i + 1], points[j], points[j + 1], xp)
+        self_hit = self_hit | ((dist < 2 * r) & model.check_pairs[..., i, j])
+    u = xp.linspace(0.0, 1.0, 9)  # 9 samples along each capsule's axis, on a trailing axis (one box test each)
+    for box in boxes:
+        for k in range(N_SEGMENTS):
+            out = [xp.maximum(xp.abs((a[..., None] + (b - a)[..., None] * u) - c) - h, 0.0)
+                   for a, b, c, h in zip(points[k], points[k + 1], box.center, box.half_extents)]
+            obstacle = obstacle | xp.any(xp.sqrt(_dot(out, out)) < r[..., None], axis=-1)
+    return xp.where(table, TABLE, xp.where(self_hit, SELF, xp.where(obstacle, OBSTACLE, OK)))
+
+
 def collision_model(robot) -> CollisionModel:
     """The capsule model of ``robot``, with contacts present at home allowed (see the module docstring)."""
     points = robot.joint_positions(robot.home)

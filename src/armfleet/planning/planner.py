@@ -11,11 +11,12 @@ import numpy as np
 from armfleet.errors import ConfigError, PlanningError
 from armfleet.executors.threads import thread_map
 from armfleet.planning.collision import IK_FAILED, OBSTACLE, OK, PLANNING_FAILED, SELF, TABLE, collision_model
-from armfleet.planning.collision import posture_reasons, stack_models
+from armfleet.planning.collision import stack_models
 from armfleet.planning.rrt import RRTConfig, plan_rrt
-from armfleet.planning.trajectory import TrajectoryConfig, check_path, commands, straight_commands
+from armfleet.planning.trajectory import TrajectoryConfig, commands, path_reason, posture_codes, straight_commands
+from armfleet.planning.trajectory import straight_samples
 from armfleet.robots.ik import stack_params
-from armfleet.robots.kinematics import KinParams, chain_frames
+from armfleet.robots.kinematics import KinParams
 from armfleet.shapes import size_class
 
 PLANNERS = ("auto", "straight", "rrt")
@@ -55,16 +56,16 @@ def _layout(n_r: int, n_t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 @partial(jax.jit, static_argnames=("cfg", "boxes"))
 def _straight_chunk(params, model, lower, upper, velocity, home, goals, cfg, boxes):
-    """Straight motions home -> goals for a chunk of robots: reason codes of the motion and of the goal posture
-    alone (C, N). (The commands themselves are computed once, in float64, by ``straight_commands``.)"""
-
-    def one(p, m, lo, hi, vel, h, goal):
-        waypoints = jnp.stack([h, goal])
-        at_goal = posture_reasons(chain_frames(p, goal, jnp).points, m, boxes, jnp)
-        return check_path(waypoints, p, m, lo, hi, vel, cfg, boxes, jnp), at_goal
-
-    per_goal = jax.vmap(one, in_axes=(None, None, None, None, None, None, 0))
-    return jax.vmap(per_goal)(params, model, lower, upper, velocity, home, goals)
+    """Straight motions home -> goals (C, N, 7) of a chunk of C robots: reason codes of the motion and of the
+    goal posture alone (C, N). Written on the whole batch (the robots' parameters broadcast against their
+    goals and samples) rather than vmapped: the same operations, traced once instead of through two levels of
+    ``vmap`` (its tracing cost 0.6 s per compiled program). (The commands themselves are computed once, in
+    float64, by ``straight_commands``.)"""
+    per = lambda tree, extra: type(tree)(*(f.reshape(f.shape[:1] + (1,) * extra + f.shape[1:]) for f in tree))  # noqa: E731
+    dense = straight_samples(home[:, None, :], goals, cfg.dense_times(), jnp)  # (C, N, K, 7)
+    codes = posture_codes(per(params, 2), dense, per(model, 2), boxes, jnp)  # (C, N, K)
+    motion = path_reason(dense, codes, *(a[:, None, :] for a in (lower, upper, velocity)), cfg, jnp)
+    return motion, posture_codes(per(params, 1), goals, per(model, 1), boxes, jnp)
 
 
 def straight_check(robots, goals, *, traj: TrajectoryConfig = TrajectoryConfig(), boxes=(), progress=None,

@@ -15,8 +15,8 @@ import dataclasses
 import numpy as np
 
 from armfleet.errors import ConfigError
-from armfleet.planning.collision import JOINT_LIMITS, OK, VELOCITY_LIMIT, posture_reasons
-from armfleet.robots.kinematics import chain_frames
+from armfleet.planning.collision import JOINT_LIMITS, OK, VELOCITY_LIMIT, posture_reasons, posture_reasons_xyz
+from armfleet.robots.kinematics import chain_frames, chain_points_xyz
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,16 +53,42 @@ def sample_path(waypoints, t, xp=np):
     return xp.stack([xp.interp(s, frac, waypoints[:, j]) for j in range(waypoints.shape[1])], axis=-1)
 
 
+def posture_codes(params, q, model, boxes=(), xp=np):
+    """Collision reason codes (...,) of postures q (..., 7) (``collision.posture_reasons``). NumPy goes through
+    the stacked frames (few calls on the RRT's small batches); JAX through the points in components, which XLA
+    vectorises (``chain_points_xyz``, ``posture_reasons_xyz``): the default dataset's straight-motion check
+    about 7x faster, every code of the datasets compared the same."""
+    if xp is np:
+        return posture_reasons(chain_frames(params, q, np).points, model, boxes, np)
+    return posture_reasons_xyz(chain_points_xyz(params, q, xp), model, boxes, xp)
+
+
+def straight_samples(start, goal, t, xp=np):
+    """:func:`sample_path` of the two-waypoint paths ``start -> goal`` (..., 7) at normalised times t (K,),
+    written out for any batch: ``start + sigma(t) (goal - start)`` (..., K, 7), in the waypoints' dtype. The
+    interpolation of two waypoints is exactly this (their arc fractions are 0 and 1): in NumPy the same bits as
+    sample_path's, under XLA the same to float rounding (its fused kernels round differently; tested)."""
+    s = min_jerk(xp.asarray(t, dtype=start.dtype), xp)[:, None]
+    return start[..., None, :] + s * (goal - start)[..., None, :]
+
+
+def path_reason(dense, codes, lower, upper, velocity, cfg: TrajectoryConfig, xp=np):
+    """Reason code (...,) of motions sampled at ``dense`` (..., K, 7) with their postures' collision ``codes``
+    (..., K): joint limits, then speed, then the first collision along the motion. lower, upper, velocity
+    (..., 7) broadcast against the motions."""
+    tol = 1e-6
+    lower, upper, velocity = (a[..., None, :] for a in (lower, upper, velocity))
+    limits = xp.any((dense < lower - tol) | (dense > upper + tol), axis=(-1, -2))
+    dt = cfg.duration / (dense.shape[-2] - 1)
+    speed = xp.max(xp.abs(xp.diff(dense, axis=-2)) / dt / velocity, axis=(-1, -2))
+    first = xp.take_along_axis(codes, xp.argmax(codes != OK, axis=-1)[..., None], axis=-1)[..., 0]
+    return xp.where(limits, JOINT_LIMITS, xp.where(speed > 1.0, VELOCITY_LIMIT, first))
+
+
 def check_path(waypoints, params, model, lower, upper, velocity, cfg: TrajectoryConfig, boxes=(), xp=np):
     """Reason code of the motion along ``waypoints`` (M, 7): limits, speed, then collisions on dense samples."""
     dense = sample_path(waypoints, cfg.dense_times(), xp)
-    tol = 1e-6
-    limits = xp.any((dense < lower - tol) | (dense > upper + tol))
-    dt = cfg.duration / (dense.shape[0] - 1)
-    speed = xp.max(xp.abs(xp.diff(dense, axis=0)) / dt / velocity)
-    codes = posture_reasons(chain_frames(params, dense, xp).points, model, boxes, xp)
-    first = codes[xp.argmax(codes != OK)]
-    return xp.where(limits, JOINT_LIMITS, xp.where(speed > 1.0, VELOCITY_LIMIT, first))
+    return path_reason(dense, posture_codes(params, dense, model, boxes, xp), lower, upper, velocity, cfg, xp)
 
 
 def straight_commands(start, goal, cfg: TrajectoryConfig) -> np.ndarray:
@@ -76,8 +102,8 @@ def commands(waypoints, cfg: TrajectoryConfig, xp=np):
     return sample_path(waypoints, cfg.command_times(), xp)
 
 
-__all__ = ["TrajectoryConfig", "check_commands", "check_path", "commands", "min_jerk", "sample_path",
-           "straight_commands"]
+__all__ = ["TrajectoryConfig", "check_commands", "check_path", "commands", "min_jerk", "path_reason",
+           "posture_codes", "sample_path", "straight_commands", "straight_samples"]
 
 
 def check_commands(robot, commands_q, model, *, duration: float, dense: int = 8, boxes=()) -> str | None:

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from armfleet.robots.transforms import axis_angle_matrix
+from armfleet.robots.transforms import axis_angle_matrix, rotation_entries
 
 N_JOINTS = 7
 
@@ -69,6 +69,49 @@ def chain_frames(params: KinParams, q, xp=np) -> Frames:
     rot = rot @ params.origin_rot[N_JOINTS]
     points.append(pos)
     return Frames(xp.stack(points, axis=-2), xp.stack(axes, axis=-2), rot)
+
+
+def _matmul3(a, b):
+    """a @ b for 3x3 matrices given as nested lists of their entries (arrays of any one broadcast shape)."""
+    return [[a[r][0] * b[0][c] + a[r][1] * b[1][c] + a[r][2] * b[2][c] for c in range(3)] for r in range(3)]
+
+
+def _matvec3(a, v):
+    return [a[r][0] * v[0] + a[r][1] * v[1] + a[r][2] * v[2] for r in range(3)]
+
+
+def _entries(m):
+    """The entries of (..., 3, 3) matrices as a nested list [[m00, m01, m02], ...], each (...,)."""
+    return [[m[..., r, c] for c in range(3)] for r in range(3)]
+
+
+def chain_points_xyz(params: KinParams, q, xp=jnp) -> list[list]:
+    """The points of :func:`chain_frames` (base origin, 7 joint origins, tool point) in components: a list of 9
+    points, each ``[x, y, z]`` with arrays of the batch shape of ``q`` (..., 7) (a point that does not depend on
+    q keeps the parameters' shape). The same product as chain_frames with each 3x3 product written out, so
+    under jit every operation is elementwise over the batch, which XLA's CPU backend vectorises (the batched
+    3 x 3 dots and the stacked (..., 9, 3) output of chain_frames it does not): a chunk of the default dataset's
+    straight-motion check (16 robots x 200 goals x 113 samples) runs in 0.025 s instead of 0.35 s. Equal to
+    chain_frames' points to float rounding (tested), not bit for bit.
+
+    Measured on that chunk: the cosines and sines of all joints taken at once compile in 2.2 s where one call
+    per joint took 3.5 s; each joint's position and rotation pass an ``optimization_barrier`` under JAX, without
+    which XLA fuses the chain into the consumer of every point and recomputes it there (0.038 s a chunk).
+    """
+    cos, sin = xp.cos(q), xp.sin(q)
+    rot = _entries(params.base_rot)
+    pos = [params.base_pos[..., k] for k in range(3)]
+    points = [pos]
+    for i in range(N_JOINTS):
+        pos = [p + d for p, d in zip(pos, _matvec3(rot, [params.origin_pos[..., i, k] for k in range(3)]))]
+        rot = _matmul3(rot, _entries(params.origin_rot[..., i, :, :]))
+        points.append(pos)
+        rot = _matmul3(rot, rotation_entries(params.axes[..., i, :], cos[..., i], sin[..., i]))
+        if xp is not np:
+            pos, rot = jax.lax.optimization_barrier((pos, rot))
+    pos = [p + d for p, d in zip(pos, _matvec3(rot, [params.origin_pos[..., N_JOINTS, k] for k in range(3)]))]
+    points.append(pos)
+    return points
 
 
 def jacobian_from_frames(frames: Frames, xp=np):

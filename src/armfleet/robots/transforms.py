@@ -30,16 +30,21 @@ def matrix_rpy(m: np.ndarray) -> np.ndarray:
     return np.array([roll, pitch, yaw])
 
 
-def axis_angle_matrix(axis, angle, xp=np):
-    """Rotation by ``angle`` (...,) about the unit ``axis`` (3,) (Rodrigues): (..., 3, 3)."""
-    x, y, z = axis[0], axis[1], axis[2]
-    c, s = xp.cos(angle), xp.sin(angle)
+def rotation_entries(axis, c, s) -> list[list]:
+    """The entries [[r00, r01, r02], ...] of the rotation about the unit ``axis`` (..., 3) by the angle whose
+    cosine and sine are ``c`` and ``s`` (...,) (Rodrigues), each of the broadcast batch shape."""
+    x, y, z = axis[..., 0], axis[..., 1], axis[..., 2]
     t = 1.0 - c
-    rows = [
+    return [
         [c + x * x * t, x * y * t - z * s, x * z * t + y * s],
         [y * x * t + z * s, c + y * y * t, y * z * t - x * s],
         [z * x * t - y * s, z * y * t + x * s, c + z * z * t],
     ]
+
+
+def axis_angle_matrix(axis, angle, xp=np):
+    """Rotation by ``angle`` (...,) about the unit ``axis`` (3,) (Rodrigues): (..., 3, 3)."""
+    rows = rotation_entries(axis, xp.cos(angle), xp.sin(angle))
     return xp.stack([xp.stack(row, axis=-1) for row in rows], axis=-2)
 
 
