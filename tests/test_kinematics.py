@@ -77,6 +77,25 @@ def test_tool_points_inside_out_equal_the_frames_and_pinocchio(tmp_path, rng):
                                    rtol=0)
 
 
+def test_frames_of_a_chain_per_posture_are_each_chains_bits(rng):
+    """chain_frames with the robots' parameters stacked per posture (as solve_ik measures its errors) gives the
+    frames of each robot's own call, bit for bit, in float64 NumPy."""
+    from armfleet.robots import stack_params
+
+    robots = make_fleet(PLATFORMS, 3, seed=4)
+    qs = np.stack([random_q(robot, 40, rng) for robot in robots])  # (R, 40, 7)
+    idx = rng.permutation(np.repeat(np.arange(len(robots)), 40))  # the pairs in any order
+    picks = np.array([np.flatnonzero(idx == r) for r in range(len(robots))])  # (R, 40): pair of each posture
+    flat = np.empty((len(idx), 7))
+    flat[picks] = qs
+    per_pair = type(robots[0].kin_params())(*(f[idx] for f in stack_params(robots, np.float64)))
+    got = chain_frames(per_pair, flat)
+    for r, robot in enumerate(robots):
+        want = chain_frames(robot.kin_params(), qs[r])
+        for a, b in zip(got, want):
+            np.testing.assert_array_equal(a[picks[r]], b)
+
+
 def test_chain_points_in_components_equal_the_frames_points(rng):
     """chain_points_xyz (every 3 x 3 product written out, for XLA) gives chain_frames' 9 points: in float64 to
     rounding, in float32 under jit with the robots' parameters broadcast against a batch of postures (as the

@@ -113,6 +113,10 @@ def test_ik_and_straight_check_do_not_depend_on_the_thread_count():
     two = solve_ik(robots, targets, key=jax.random.PRNGKey(0), threads=2)
     for a, b in zip(one, two):
         np.testing.assert_array_equal(a, b)
+    # the errors, computed a chunk of pairs at a time with a chain per pair, are Robot.fk's bit for bit
+    q, err = one
+    want = np.stack([np.linalg.norm(r.fk(q[i]) - targets, axis=-1) for i, r in enumerate(robots)])
+    np.testing.assert_array_equal(err, want)
     ok = one[1] <= 1e-3
     planned = [plan_fleet(robots, one[0][:, :20], ok[:, :20], threads=t) for t in (1, 2)]
     for a, b in zip(*planned):

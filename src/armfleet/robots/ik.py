@@ -88,9 +88,9 @@ def robot_id(robot) -> int:
     return zlib.crc32(robot.name.encode()) & 0x7FFFFFFF
 
 
-def stack_params(robots) -> KinParams:
-    """The kinematic parameters of several robots stacked on a leading axis (float32 NumPy arrays)."""
-    parts = [r.kin_params(np.float32) for r in robots]
+def stack_params(robots, dtype=np.float32) -> KinParams:
+    """The kinematic parameters of several robots stacked on a leading axis (NumPy arrays of ``dtype``)."""
+    parts = [r.kin_params(dtype) for r in robots]
     return KinParams(*(np.stack(field) for field in zip(*parts)))
 
 
@@ -100,49 +100,52 @@ def stack_params(robots) -> KinParams:
 IK_CHUNK = 1024
 
 
-def _solve_pairs(robots, params, limits, robot_idx, targets, q0, cfg, threads=None):
-    """IK for the pairs (robot_idx[b], targets[b]) from q0[b]; float64 error from ``Robot.fk``.
-    limits: (home, lower, upper), each (R, 7). The chunks run on ``threads`` threads (None: every core); the
-    result does not depend on it."""
+def _solve_pairs(params, limits, robot_idx, targets, q0, cfg, threads=None):
+    """IK for the pairs (robot_idx[b], targets[b]) from q0[b]; the float64 error of each chunk's solutions
+    (``chain_frames`` on the float64 ``params[1]``, a chain per pair: the bits of ``Robot.fk``, tested), in the
+    chunk's thread. params: the robots' (float32, float64) stacked parameters; limits: (home, lower, upper),
+    each (R, 7). The chunks run on ``threads`` threads (None: every core); the result does not depend on it."""
     n = len(robot_idx)
+    params32, params64 = params
 
     def chunk(start):
         take = np.arange(start, start + IK_CHUNK)
         take[take >= n] = start  # pad the last chunk with its first pair
         ri = robot_idx[take]
         home, lower, upper = (a.astype(np.float32)[ri] for a in limits)
-        gathered = KinParams(*(jnp.asarray(f[ri]) for f in params))
+        gathered = KinParams(*(jnp.asarray(f[ri]) for f in params32))
         out, _ = _ik_batch(gathered, jnp.asarray(targets[take], jnp.float32), jnp.asarray(q0[take], jnp.float32),
                            home, lower, upper, cfg)
-        return np.asarray(out, dtype=np.float64)[:min(IK_CHUNK, n - start)]
+        real = slice(0, min(IK_CHUNK, n - start))
+        q = np.asarray(out, dtype=np.float64)[real]
+        tool = chain_frames(KinParams(*(f[ri[real]] for f in params64)), q).points[..., -1, :]
+        return q, np.linalg.norm(tool - targets[take[real]], axis=-1)
 
-    starts = range(0, n, IK_CHUNK)
-    q = np.concatenate(list(thread_map(chunk, starts, threads=threads))) if n else np.empty((0, 7))
-    err = np.empty(n)
-    for r in np.unique(robot_idx):
-        sel = robot_idx == r
-        err[sel] = np.linalg.norm(robots[r].fk(q[sel]) - targets[sel], axis=-1)
-    return q, err
+    if not n:
+        return np.empty((0, 7)), np.empty(0)
+    q, err = zip(*thread_map(chunk, range(0, n, IK_CHUNK), threads=threads))
+    return np.concatenate(q), np.concatenate(err)
 
 
 def solve_ik(robots, targets, *, key: jax.Array, cfg: IKConfig = IKConfig(), threads: int | None = None):
     """Joint solutions for every (robot, target) pair.
 
     robots: a list of R :class:`Robot`; targets (N, 3) world-frame positions in metres.
-    Returns q (R, N, 7) float64 and the position error (R, N) in metres, measured in float64 by ``Robot.fk``.
+    Returns q (R, N, 7) float64 and the position error (R, N) in metres, measured in float64 (``Robot.fk``'s
+    bits, a chunk at a time in the chunks' threads).
     The first attempt starts at each robot's home; only the failures are retried, from random postures drawn
     around home with ``key`` (a wider spread at each retry). ``threads``: how many cores run the jitted chunks
     (None: all); the result does not depend on it.
     """
     targets = np.asarray(targets, dtype=np.float64)
-    params = stack_params(robots)
+    params = stack_params(robots), stack_params(robots, np.float64)
     n_r, n_t = len(robots), len(targets)
     robot_idx = np.repeat(np.arange(n_r), n_t)
     flat_targets = np.tile(targets, (n_r, 1))
     limits = tuple(np.stack([getattr(r, f) for r in robots]) for f in ("home", "lower", "upper"))
     home, lower, upper = limits
     span = upper - lower
-    q, err = _solve_pairs(robots, params, limits, robot_idx, flat_targets, home[robot_idx], cfg, threads)
+    q, err = _solve_pairs(params, limits, robot_idx, flat_targets, home[robot_idx], cfg, threads)
     for attempt in range(cfg.restarts):
         fail = np.flatnonzero(err > cfg.tolerance)
         if fail.size == 0:
@@ -155,7 +158,7 @@ def solve_ik(robots, targets, *, key: jax.Array, cfg: IKConfig = IKConfig(), thr
         spread = 0.15 + 0.15 * attempt
         start = home[ri] + spread * (u - 0.5) * span[ri]
         start = np.clip(start, lower[ri], upper[ri])
-        q_new, err_new = _solve_pairs(robots, params, limits, ri, flat_targets[fail], start, cfg, threads)
+        q_new, err_new = _solve_pairs(params, limits, ri, flat_targets[fail], start, cfg, threads)
         better = err_new < err[fail]
         q[fail[better]], err[fail[better]] = q_new[better], err_new[better]
     return q.reshape(n_r, n_t, 7), err.reshape(n_r, n_t)

@@ -54,19 +54,21 @@ def _apply(rot, vec, xp):
 
 
 def chain_frames(params: KinParams, q, xp=np) -> Frames:
-    """World-frame points and axes of the chain at joint values ``q`` (..., 7)."""
+    """World-frame points and axes of the chain at joint values ``q`` (..., 7). ``params`` is one chain, or
+    chains with batch axes that broadcast against q's (a chain per posture: ``solve_ik``'s float64 errors, the
+    same bits as one chain at a time)."""
     batch = q.shape[:-1]
     rot = xp.broadcast_to(params.base_rot, batch + (3, 3))
     pos = xp.broadcast_to(params.base_pos, batch + (3,))
     points, axes = [pos], []
     for i in range(N_JOINTS):
-        pos = pos + _apply(rot, params.origin_pos[i], xp)
-        rot = rot @ params.origin_rot[i]
+        pos = pos + _apply(rot, params.origin_pos[..., i, :], xp)
+        rot = rot @ params.origin_rot[..., i, :, :]
         points.append(pos)
-        axes.append(_apply(rot, params.axes[i], xp))
-        rot = rot @ axis_angle_matrix(params.axes[i], q[..., i], xp)
-    pos = pos + _apply(rot, params.origin_pos[N_JOINTS], xp)
-    rot = rot @ params.origin_rot[N_JOINTS]
+        axes.append(_apply(rot, params.axes[..., i, :], xp))
+        rot = rot @ axis_angle_matrix(params.axes[..., i, :], q[..., i], xp)
+    pos = pos + _apply(rot, params.origin_pos[..., N_JOINTS, :], xp)
+    rot = rot @ params.origin_rot[..., N_JOINTS, :, :]
     points.append(pos)
     return Frames(xp.stack(points, axis=-2), xp.stack(axes, axis=-2), rot)
 

@@ -43,7 +43,7 @@ def rotation_entries(axis, c, s) -> list[list]:
 
 
 def axis_angle_matrix(axis, angle, xp=np):
-    """Rotation by ``angle`` (...,) about the unit ``axis`` (3,) (Rodrigues): (..., 3, 3)."""
+    """Rotation by ``angle`` (...,) about the unit ``axis`` (..., 3) (Rodrigues): (..., 3, 3)."""
     rows = rotation_entries(axis, xp.cos(angle), xp.sin(angle))
     return xp.stack([xp.stack(row, axis=-1) for row in rows], axis=-2)
 
