@@ -56,8 +56,8 @@ def sample_path(waypoints, t, xp=np):
 def posture_codes(params, q, model, boxes=(), xp=np):
     """Collision reason codes (...,) of postures q (..., 7) (``collision.posture_reasons``). NumPy goes through
     the stacked frames (few calls on the RRT's small batches); JAX through the points in components, which XLA
-    vectorises (``chain_points_xyz``, ``posture_reasons_xyz``): the default dataset's straight-motion check
-    about 7x faster, every code of the datasets compared the same."""
+    vectorises (``chain_points_xyz``, ``posture_reasons_xyz``): the default dataset's straight-motion check,
+    compiled, 5.5-7x faster, every code of the datasets compared the same."""
     if xp is np:
         return posture_reasons(chain_frames(params, q, np).points, model, boxes, np)
     return posture_reasons_xyz(chain_points_xyz(params, q, xp), model, boxes, xp)
