@@ -13,8 +13,14 @@ from armfleet.executors.threads import thread_map
 from armfleet.planning.collision import IK_FAILED, OBSTACLE, OK, PLANNING_FAILED, SELF, TABLE, collision_model
 from armfleet.planning.collision import stack_models
 from armfleet.planning.rrt import RRTConfig, plan_rrt
-from armfleet.planning.trajectory import TrajectoryConfig, commands, path_reason, posture_codes, straight_commands
-from armfleet.planning.trajectory import straight_samples
+from armfleet.planning.trajectory import (
+    TrajectoryConfig,
+    commands,
+    path_reason,
+    posture_codes,
+    straight_commands,
+    straight_samples,
+)
 from armfleet.robots.ik import stack_params
 from armfleet.robots.kinematics import KinParams
 from armfleet.shapes import size_class

@@ -119,7 +119,7 @@ def _solve_pairs(params, limits, robot_idx, targets, q0, cfg, threads=None):
         real = slice(0, min(IK_CHUNK, n - start))
         q = np.asarray(out, dtype=np.float64)[real]
         tool = chain_frames(KinParams(*(f[ri[real]] for f in params64)), q).points[..., -1, :]
-        return q, np.linalg.norm(tool - targets[take[real]], axis=-1)
+        return q, np.linalg.norm(tool - targets[start:start + IK_CHUNK], axis=-1)
 
     if not n:
         return np.empty((0, 7)), np.empty(0)
@@ -138,7 +138,8 @@ def solve_ik(robots, targets, *, key: jax.Array, cfg: IKConfig = IKConfig(), thr
     (None: all); the result does not depend on it.
     """
     targets = np.asarray(targets, dtype=np.float64)
-    params = stack_params(robots), stack_params(robots, np.float64)
+    params64 = stack_params(robots, np.float64)  # kin_params computes in float64 and casts: the same float32
+    params = KinParams(*(f.astype(np.float32) for f in params64)), params64
     n_r, n_t = len(robots), len(targets)
     robot_idx = np.repeat(np.arange(n_r), n_t)
     flat_targets = np.tile(targets, (n_r, 1))
