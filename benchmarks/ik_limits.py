@@ -1,13 +1,15 @@
-"""Two measurements behind the IK's speed (``solve_ik``), both on the kinematics benchmark's pairs (100 robots x
+"""Three measurements behind the IK's speed (``solve_ik``), both on the kinematics benchmark's pairs (100 robots x
 200 targets, the first attempt from home), each keeping the IK's bits in view:
 
-1. The chunk size: the jitted DLS program of ``robots.ik`` on chunks of 128-8192 pairs, one call at a time, the
-   best of 3: microseconds per pair, and whether its postures equal those of the IK's fixed chunk (``IK_CHUNK``)
-   bit for bit.
+1. The chunk size: the jitted DLS program of ``robots.ik`` on chunks of 128-8192 pairs, one call at a time, in
+   interleaved rounds: microseconds per pair, and whether its postures equal those of the IK's fixed chunk
+   (``IK_CHUNK``) bit for bit.
 2. Early exit: once the null-space gain has annealed to zero (iteration 0.7 x iterations), an iteration is a
    function of the posture alone, so a pair whose posture stops changing, bit for bit, could stop with the same
    result. Printed: the iteration of each pair's last change (quantiles), and how many 1024-pair chunks could
    end early (all of their pairs at a fixed point before the last iteration).
+3. The first iteration at which each pair is within the IK's tolerance (quantiles): what an exit at the tolerance
+   would save; it would change the postures themselves (the later iterations pull them toward home).
 
 Usage: python benchmarks/ik_limits.py [--pairs 8192]
 """
@@ -48,59 +50,69 @@ def _chunks(args, size):
                jnp.asarray(home[sl]), jnp.asarray(lower[sl]), jnp.asarray(upper[sl]))
 
 
-def chunk_sizes(args, cfg):
+def chunk_sizes(args, cfg, rounds: int = 5):
+    """Each size once per round, the rounds interleaved (this shared machine's speed drifts by the minute): the
+    median microseconds a pair and the range of the per-round ratio against IK_CHUNK."""
     n = len(args[1])
-    ref = None
-    for size in (IK_CHUNK, 128, 256, 512, 2048, 4096, 8192):
-        if n % size:
-            continue
+    sizes = [size for size in (IK_CHUNK, 128, 256, 512, 2048, 4096, 8192) if n % size == 0]
 
-        def run(size=size):
-            return np.concatenate([np.asarray(_ik_batch(*c, cfg)[0]) for c in _chunks(args, size)])
+    def run(size):
+        return np.concatenate([np.asarray(_ik_batch(*c, cfg)[0]) for c in _chunks(args, size)])
 
-        q = run()
-        times = []
-        for _ in range(3):
+    postures = {size: run(size) for size in sizes}  # compiles every size first
+    times = {size: [] for size in sizes}
+    for _ in range(rounds):
+        for size in sizes:
             t = time.perf_counter()
-            run()
-            times.append(time.perf_counter() - t)
-        ref = q if ref is None else ref
-        print(f"chunk {size:5d}: {min(times) / n * 1e6:6.1f} us a pair, postures bit for bit those of chunk "
-              f"{IK_CHUNK}: {np.array_equal(q, ref)}")
+            run(size)
+            times[size].append(time.perf_counter() - t)
+    base = np.array(times[IK_CHUNK])
+    for size in sizes:
+        ratio = base / np.array(times[size])
+        print(f"chunk {size:5d}: {np.median(times[size]) / n * 1e6:6.1f} us a pair (median of {rounds} rounds), "
+              f"speed {ratio.min():.2f}-{ratio.max():.2f}x chunk {IK_CHUNK}'s, postures bit for bit those of chunk "
+              f"{IK_CHUNK}: {np.array_equal(postures[size], postures[IK_CHUNK])}")
 
 
 def _last_change(params, target, q0, home, lower, upper, cfg):
-    """``robots.ik._ik_one``'s iteration, also returning the last iteration that changed the posture."""
+    """``robots.ik._ik_one``'s iteration, also returning the last iteration that changed the posture and the first
+    whose posture (before its step) was within the tolerance (-1: none)."""
     eye3 = jnp.eye(3, dtype=q0.dtype)
 
     def body(i, carry):
-        q, last = carry
+        q, last, first = carry
         frames = chain_frames(params, q, jnp)
         err = target - frames.points[-1]
+        first = jnp.where((first < 0) & (jnp.linalg.norm(err) <= cfg.tolerance), i, first)
         jac = jacobian_from_frames(frames, jnp)
         gain = cfg.null_gain * jnp.maximum(0.0, 1.0 - i / (0.7 * cfg.iterations))
         pull = gain * (home - q)
         dq = jac.T @ solve_spd3(jac @ jac.T + cfg.damping**2 * eye3, err - jac @ pull) + pull
         dq = dq * jnp.minimum(1.0, cfg.max_step / (jnp.linalg.norm(dq) + 1e-12))
         new = jnp.clip(q + dq, lower, upper)
-        return new, jnp.where(jnp.any(new != q), i, last)
+        return new, jnp.where(jnp.any(new != q), i, last), first
 
-    return jax.lax.fori_loop(0, cfg.iterations, body, (q0, -1))
+    return jax.lax.fori_loop(0, cfg.iterations, body, (q0, -1, -1))
 
 
 def fixed_points(args, cfg):
     last_change = jax.jit(jax.vmap(_last_change, in_axes=(0,) * 6 + (None,)), static_argnums=6)
-    lasts, same = [], True
+    lasts, firsts, same = [], [], True
     for c in _chunks(args, IK_CHUNK):
-        q, last = last_change(*c, cfg)
+        q, last, first = last_change(*c, cfg)
         same &= bool(np.array_equal(np.asarray(q), np.asarray(_ik_batch(*c, cfg)[0])))
         lasts.append(np.asarray(last))
-    lasts = np.stack(lasts)
+        firsts.append(np.asarray(first))
+    lasts, firsts = np.stack(lasts), np.concatenate(firsts)
     quantiles = np.percentile(lasts, [10, 50, 90, 100]).astype(int).tolist()
     print(f"iteration of a pair's last change (of 0-{cfg.iterations - 1}; the gain is 0 from "
           f"{int(np.ceil(0.7 * cfg.iterations))}): quantiles 10/50/90/100% {quantiles}; still changing in the "
           f"last iteration: {np.mean(lasts == cfg.iterations - 1):.1%}; chunks that could end early: "
           f"{int(np.sum(lasts.max(axis=1) < cfg.iterations - 1))} of {len(lasts)} (postures the IK's: {same})")
+    within = firsts[firsts >= 0]
+    print(f"first iteration within {cfg.tolerance * 1e3:g} mm: quantiles 50/90/99/100% "
+          f"{np.percentile(within, [50, 90, 99, 100]).astype(int).tolist()}, mean {within.mean():.1f}; never: "
+          f"{np.mean(firsts < 0):.2%} of {firsts.size} pairs")
 
 
 def main():
