@@ -1,4 +1,4 @@
-"""Three measurements behind the IK's speed (``solve_ik``), both on the kinematics benchmark's pairs (100 robots x
+"""Four measurements behind the IK's speed (``solve_ik``), both on the kinematics benchmark's pairs (100 robots x
 200 targets, the first attempt from home), each keeping the IK's bits in view:
 
 1. The chunk size: the jitted DLS program of ``robots.ik`` on chunks of 128-8192 pairs, one call at a time, in
@@ -10,6 +10,9 @@
    end early (all of their pairs at a fixed point before the last iteration).
 3. The first iteration at which each pair is within the IK's tolerance (quantiles): what an exit at the tolerance
    would save; it would change the postures themselves (the later iterations pull them toward home).
+4. Fewer iterations (the null-space gain annealed over the same share of them): ``solve_ik``'s solves/s on every
+   core, retries included, against the default's in the same run, its success, and how far its postures are from
+   the default's (degrees, the largest joint of each pair).
 
 Usage: python benchmarks/ik_limits.py [--pairs 8192]
 """
@@ -22,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from armfleet.data import TargetConfig, sample_targets
-from armfleet.robots import PLATFORMS, make_fleet
+from armfleet.robots import PLATFORMS, make_fleet, solve_ik
 from armfleet.robots.ik import IK_CHUNK, IKConfig, _ik_batch, solve_spd3, stack_params
 from armfleet.robots.kinematics import KinParams, chain_frames, jacobian_from_frames
 
@@ -115,6 +118,26 @@ def fixed_points(args, cfg):
           f"{np.mean(firsts < 0):.2%} of {firsts.size} pairs")
 
 
+def iterations(counts=(20, 30, 50, 75)):
+    robots = make_fleet(PLATFORMS, 25, seed=0)
+    targets = sample_targets(TargetConfig(count=200), key=jax.random.PRNGKey(1))
+    default = IKConfig().iterations
+    out = {}
+    for count in (default, *counts):
+        cfg = IKConfig(iterations=count)
+        solve_ik(robots[:4], targets[:10], key=jax.random.PRNGKey(0), cfg=cfg)  # compile
+        times = []
+        for _ in range(2):
+            t = time.perf_counter()
+            q, err = solve_ik(robots, targets, key=jax.random.PRNGKey(0), cfg=cfg)
+            times.append(time.perf_counter() - t)
+        out[count] = q, err, min(times)
+        deg = np.degrees(np.abs(q - out[default][0])).max(axis=-1)
+        print(f"{count:3d} iterations: {err.size / min(times):.3e} solves/s ({out[default][2] / min(times):.2f}x "
+              f"{default}'s), success {(err <= IKConfig().tolerance).mean():.4f}, postures from {default}'s: median "
+              f"{np.median(deg):.3f} deg, 99% {np.percentile(deg, 99):.2f}, max {deg.max():.2f}")
+
+
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--pairs", type=int, default=8192, help="pairs for the chunk sizes (a multiple of 8192)")
@@ -122,6 +145,7 @@ def main():
     cfg = IKConfig()
     chunk_sizes(_pairs(a.pairs), cfg)
     fixed_points(_pairs(None), cfg)
+    iterations()
 
 
 if __name__ == "__main__":
