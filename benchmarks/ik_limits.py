@@ -1,4 +1,4 @@
-"""Four measurements behind the IK's speed (``solve_ik``), both on the kinematics benchmark's pairs (100 robots x
+"""Four measurements behind the IK's speed (``solve_ik``), all on the kinematics benchmark's pairs (100 robots x
 200 targets, the first attempt from home), each keeping the IK's bits in view:
 
 1. The chunk size: the jitted DLS program of ``robots.ik`` on chunks of 128-8192 pairs, one call at a time, in
@@ -11,7 +11,7 @@
 3. The first iteration at which each pair is within the IK's tolerance (quantiles): what an exit at the tolerance
    would save; it would change the postures themselves (the later iterations pull them toward home).
 4. Fewer iterations (the null-space gain annealed over the same share of them): ``solve_ik``'s solves/s on every
-   core, retries included, against the default's in the same run, its success, and how far its postures are from
+   core, retries included, against the default's in interleaved rounds, its success, and how far its postures are from
    the default's (degrees, the largest joint of each pair).
 
 Usage: python benchmarks/ik_limits.py [--pairs 8192]
@@ -30,9 +30,9 @@ from armfleet.robots.ik import IK_CHUNK, IKConfig, _ik_batch, solve_spd3, stack_
 from armfleet.robots.kinematics import KinParams, chain_frames, jacobian_from_frames
 
 
-def _pairs(n: int | None):
-    robots = make_fleet(PLATFORMS, 25, seed=0)
-    targets = np.asarray(sample_targets(TargetConfig(count=200), key=jax.random.PRNGKey(1)), np.float64)
+def _pairs(robots, targets, n: int | None):
+    """The first ``n`` (None: all) (robot, target) pairs, solve_ik's order: parameters, targets, home, limits."""
+    targets = np.asarray(targets, np.float64)
     ri = np.repeat(np.arange(len(robots)), len(targets))
     n = len(ri) if n is None else min(n, len(ri))
     ri = ri[:n]
@@ -45,10 +45,9 @@ def _pairs(n: int | None):
 
 
 def _chunks(args, size):
-    n = len(args[1])
-    for start in range(0, n - size + 1, size):
+    params, targets, home, lower, upper = args
+    for start in range(0, len(targets) - size + 1, size):
         sl = slice(start, start + size)
-        params, targets, home, lower, upper = args
         yield (KinParams(*(jnp.asarray(f[sl]) for f in params)), jnp.asarray(targets[sl]), jnp.asarray(home[sl]),
                jnp.asarray(home[sl]), jnp.asarray(lower[sl]), jnp.asarray(upper[sl]))
 
@@ -118,24 +117,27 @@ def fixed_points(args, cfg):
           f"{np.mean(firsts < 0):.2%} of {firsts.size} pairs")
 
 
-def iterations(counts=(20, 30, 50, 75)):
-    robots = make_fleet(PLATFORMS, 25, seed=0)
-    targets = sample_targets(TargetConfig(count=200), key=jax.random.PRNGKey(1))
+def iterations(robots, targets, counts=(20, 30, 50, 75), rounds: int = 3):
+    """Each count once per round, the rounds interleaved as in :func:`chunk_sizes`."""
     default = IKConfig().iterations
-    out = {}
-    for count in (default, *counts):
-        cfg = IKConfig(iterations=count)
-        solve_ik(robots[:4], targets[:10], key=jax.random.PRNGKey(0), cfg=cfg)  # compile
-        times = []
-        for _ in range(2):
+    cfgs = {count: IKConfig(iterations=count) for count in (default, *counts)}
+    out, times = {}, {count: [] for count in cfgs}
+    for count, cfg in cfgs.items():
+        out[count] = solve_ik(robots, targets, key=jax.random.PRNGKey(0), cfg=cfg)  # compiles
+    for _ in range(rounds):
+        for count, cfg in cfgs.items():
             t = time.perf_counter()
-            q, err = solve_ik(robots, targets, key=jax.random.PRNGKey(0), cfg=cfg)
-            times.append(time.perf_counter() - t)
-        out[count] = q, err, min(times)
+            solve_ik(robots, targets, key=jax.random.PRNGKey(0), cfg=cfg)
+            times[count].append(time.perf_counter() - t)
+    base = np.array(times[default])
+    for count, cfg in cfgs.items():
+        q, err = out[count]
+        ratio = base / np.array(times[count])
         deg = np.degrees(np.abs(q - out[default][0])).max(axis=-1)
-        print(f"{count:3d} iterations: {err.size / min(times):.3e} solves/s ({out[default][2] / min(times):.2f}x "
-              f"{default}'s), success {(err <= IKConfig().tolerance).mean():.4f}, postures from {default}'s: median "
-              f"{np.median(deg):.3f} deg, 99% {np.percentile(deg, 99):.2f}, max {deg.max():.2f}")
+        print(f"{count:3d} iterations: {err.size / np.median(times[count]):.3e} solves/s (median of {rounds} "
+              f"rounds; {ratio.min():.2f}-{ratio.max():.2f}x {default}'s), success {(err <= cfg.tolerance).mean():.4f},"
+              f" postures from {default}'s: median {np.median(deg):.3f} deg, 99% {np.percentile(deg, 99):.2f}, max "
+              f"{deg.max():.2f}")
 
 
 def main():
@@ -143,9 +145,11 @@ def main():
     parser.add_argument("--pairs", type=int, default=8192, help="pairs for the chunk sizes (a multiple of 8192)")
     a = parser.parse_args()
     cfg = IKConfig()
-    chunk_sizes(_pairs(a.pairs), cfg)
-    fixed_points(_pairs(None), cfg)
-    iterations()
+    robots = make_fleet(PLATFORMS, 25, seed=0)
+    targets = sample_targets(TargetConfig(count=200), key=jax.random.PRNGKey(1))
+    chunk_sizes(_pairs(robots, targets, a.pairs), cfg)
+    fixed_points(_pairs(robots, targets, None), cfg)
+    iterations(robots, targets)
 
 
 if __name__ == "__main__":
