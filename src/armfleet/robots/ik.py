@@ -28,9 +28,14 @@ from armfleet.robots.kinematics import KinParams, chain_frames, jacobian_from_fr
 
 @dataclasses.dataclass(frozen=True)
 class IKConfig:
-    """Settings of :func:`solve_ik`. tolerance in metres; damping in metres; max_step in radians."""
+    """Settings of :func:`solve_ik`. tolerance in metres; damping in metres; max_step in radians.
 
-    iterations: int = 150
+    iterations: 50, where it was 150: the median pair is within ``tolerance`` after 3 and all by 79 of 150, and 50
+    give 2.4x the solves/s with every pair solved and postures within 0.31 degrees of 150's
+    (``benchmarks/ik_limits.py``); the gain anneals over the same share of them.
+    """
+
+    iterations: int = 50
     damping: float = 0.03
     null_gain: float = 0.2
     max_step: float = 0.25
