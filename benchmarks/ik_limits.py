@@ -10,9 +10,10 @@
    end early (all of their pairs at a fixed point before the last iteration).
 3. The first iteration at which each pair is within the IK's tolerance (quantiles): what an exit at the tolerance
    would save; it would change the postures themselves (the later iterations pull them toward home).
-4. Fewer iterations (the null-space gain annealed over the same share of them): ``solve_ik``'s solves/s on every
-   core, retries included, against the default's in interleaved rounds, its success, and how far its postures are from
-   the default's (degrees, the largest joint of each pair).
+4. The iteration count (the null-space gain annealed over the same share of them): ``solve_ik``'s solves/s on every
+   core, retries included, at 20-150 iterations against 150 (the count before the default became 50 on these
+   figures) in interleaved rounds, its success, and how far its postures are from 150's (degrees, the largest joint
+   of each pair).
 
 Usage: python benchmarks/ik_limits.py [--pairs 8192]
 """
@@ -117,9 +118,13 @@ def fixed_points(args, cfg):
           f"{np.mean(firsts < 0):.2%} of {firsts.size} pairs")
 
 
+#: the IK's iteration count before the default became 50: the baseline of part 4
+PREVIOUS_ITERATIONS = 150
+
+
 def iterations(robots, targets, counts=(20, 30, 50, 75), rounds: int = 3):
-    """Each count once per round, the rounds interleaved as in :func:`chunk_sizes`."""
-    default = IKConfig().iterations
+    """Each count once per round, the rounds interleaved as in :func:`chunk_sizes`; the baseline: 150."""
+    default = PREVIOUS_ITERATIONS
     cfgs = {count: IKConfig(iterations=count) for count in (default, *counts)}
     out, times = {}, {count: [] for count in cfgs}
     for count, cfg in cfgs.items():
@@ -134,7 +139,8 @@ def iterations(robots, targets, counts=(20, 30, 50, 75), rounds: int = 3):
         q, err = out[count]
         ratio = base / np.array(times[count])
         deg = np.degrees(np.abs(q - out[default][0])).max(axis=-1)
-        print(f"{count:3d} iterations: {err.size / np.median(times[count]):.3e} solves/s (median of {rounds} "
+        mark = " (the default)" if count == IKConfig().iterations else ""
+        print(f"{count:3d} iterations{mark}: {err.size / np.median(times[count]):.3e} solves/s (median of {rounds} "
               f"rounds; {ratio.min():.2f}-{ratio.max():.2f}x {default}'s), success {(err <= cfg.tolerance).mean():.4f},"
               f" postures from {default}'s: median {np.median(deg):.3f} deg, 99% {np.percentile(deg, 99):.2f}, max "
               f"{deg.max():.2f}")
