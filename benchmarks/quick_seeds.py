@@ -8,9 +8,13 @@ alpha' = pi(end position)), ``e300`` (300 epochs, twice the preset's), ``mb32`` 
 adaptation's, and each seed's final training loss in (b) (the mean over the last epoch's steps). Then, for the
 first variant's run, the hidden units of ours' generated decoder (8 ReLUs on the 6 latents) that start dead, at
 initialisation, over the sub-policy's latents of 2000 workspace goals, per training seed of (b): the picking
-experiment's meta-training stalled that way (``picking.experiment.meta_latents``).
+experiment's meta-training stalled that way (``picking.experiment.meta_latents``), and the share of those goals
+on which each unit is active. With ``--swap``, scenario (b) of the preset as it is is trained again for seed 0 with
+one part of its initial parameters taken from seed 2's (``meta.train.init_runs`` patched in this process):
+``all``, ``decoder`` (the generated decoders' centre, the hypernetwork's output bias: a He-initialised decoder),
+``encoder``, ``hyper-hidden`` (the hypernetwork's hidden layers) and ``hyper-out-w`` (its output weights).
 
-Usage: python benchmarks/quick_seeds.py --out DIR [--variants base,tail,policy,e300,mb32]
+Usage: python benchmarks/quick_seeds.py --out DIR [--variants base,tail,policy,e300,mb32] [--seeds 3] [--swap]
 """
 
 import argparse
@@ -23,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+import armfleet.meta.train as meta_train
 from armfleet.eval.reproduce import PRESETS, reproduce
 from armfleet.eval.reproduce import SEED_STREAM
 from armfleet.executors import ExecutorConfig, make_executor
@@ -33,7 +38,7 @@ from armfleet.policy.subpolicy import policy_mean
 from armfleet.rollout import box_features
 
 
-def variant_config(name: str):
+def variant_config(name: str, seeds: int = 3):
     quick = PRESETS["quick"]
     parts = set(name.split("-"))
     unknown = parts - {"base", "tail", "policy", "e300", "mb32"}
@@ -46,35 +51,71 @@ def variant_config(name: str):
         train = dataclasses.replace(train, epochs=300)
     if "mb32" in parts:
         train = dataclasses.replace(train, meta_batch=32)
-    return dataclasses.replace(quick, train=train, seeds=3, scenarios=("a", "b"), methods=("ours",),
+    return dataclasses.replace(quick, train=train, seeds=seeds, scenarios=("a", "b"), methods=("ours",),
                                labels="policy" if "policy" in parts else quick.labels)
 
 
-def dead_units_at_init(run: Path, seeds: int = 3) -> list[int]:
-    """Per training seed of (b): hidden units of the generated decoder at z = 0 that no latent of the run's
-    sub-policy over 2000 workspace goals activates, with ours' initial parameters as the run draws them (the run
-    key's seed stream, key stream 20, split 0, its first half: ``Run.unit_method``, ``meta_train_runs``)."""
+def init_key(seed: int) -> jax.Array:
+    """The key of ours' initial parameters in scenario (b) for training seed ``seed`` of a run with --seed 0 (the
+    run key's seed stream, key stream 20, split 0, its first half: ``Run.unit_method``, ``meta_train_runs``)."""
+    run_key = jax.random.PRNGKey(0)
+    key = run_key if seed == 0 else jax.random.fold_in(run_key, SEED_STREAM + seed)
+    return jax.random.split(jax.random.fold_in(jax.random.fold_in(key, 20), 0))[0]
+
+
+def units_at_init(run: Path, seeds: int) -> list[np.ndarray]:
+    """Per training seed of (b): the share of 2000 workspace goals on which each hidden unit of the generated
+    decoder at z = 0 is active, over the run's sub-policy latents, with ours' initial parameters."""
     model = load_model(run / "models" / "b-ours")
     center, half = model.box
     goals = center + half * np.random.default_rng(0).uniform(-1, 1, (2000, 3))
     alpha = policy_mean(model.policy, box_features(goals, model.box))
-    run_key, dead = jax.random.PRNGKey(0), []
+    shares = []
     for seed in range(seeds):
-        key = run_key if seed == 0 else jax.random.fold_in(run_key, SEED_STREAM + seed)
-        key = jax.random.fold_in(jax.random.fold_in(key, 20), 0)
-        params = init(jax.random.split(key)[0], MethodConfig(method="ours"))
+        params = init(init_key(seed), MethodConfig(method="ours"))
         w1, b1, _, _ = unflatten(mlp(params["hypernet"], jnp.zeros(2, jnp.float32)))
-        dead.append(int((~np.asarray(jax.nn.relu(alpha @ w1 + b1) > 0).any(0)).sum()))
-    return dead
+        shares.append(np.sort(np.asarray(jax.nn.relu(alpha @ w1 + b1) > 0).mean(0)))
+    return shares
+
+
+def swap_init(out: Path, part: str, donor: int = 2) -> None:
+    """Scenario (b) of the quick preset, training seed 0, with ``part`` of its initial parameters from seed
+    ``donor``'s (module docstring)."""
+    original = meta_train.init_runs
+    other = original(init_key(donor)[None], MethodConfig(method="ours"))
+
+    def patched(keys, method):
+        mine = original(keys, method)
+        last = dict(mine["hypernet"][-1])
+        if part == "all":
+            return other
+        if part == "encoder":
+            return {**mine, "encoder": other["encoder"]}
+        if part == "hyper-hidden":
+            return {**mine, "hypernet": other["hypernet"][:-1] + mine["hypernet"][-1:]}
+        last["w" if part == "hyper-out-w" else "b"] = other["hypernet"][-1]["w" if part == "hyper-out-w" else "b"]
+        return {**mine, "hypernet": mine["hypernet"][:-1] + [last]}
+
+    meta_train.init_runs = patched
+    try:
+        cfg = dataclasses.replace(PRESETS["quick"], seeds=1, scenarios=("b",), methods=("ours",))
+        results = reproduce(out, cfg, preset="quick")
+    finally:
+        meta_train.init_runs = original
+    curve = json.loads((out / "units" / "b" / "ours" / "seed-0" / "eval.json").read_text())["curve"]
+    print(f"seed 0 with seed {donor}'s initial {part}: (b) ours "
+          f"{results['scenarios']['b']['methods']['ours']['mean_cm']:.2f} cm, final training loss {curve[-1][0]:.1f}")
 
 
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--out", type=Path, required=True, help="a new directory for the runs")
     parser.add_argument("--variants", default="base,tail,policy,e300,mb32")
+    parser.add_argument("--seeds", type=int, default=3, help="training seeds per variant")
+    parser.add_argument("--swap", action="store_true", help="seed 0 with parts of seed 2's initialisation")
     args = parser.parse_args()
     for name in args.variants.split(","):
-        cfg = variant_config(name)
+        cfg = variant_config(name, args.seeds)
         start = time.perf_counter()
         out = args.out / name
         results = reproduce(out, cfg, preset="quick", executor=make_executor(ExecutorConfig(name="processes")))
@@ -90,7 +131,12 @@ def main():
         print(f"{name:12s} (b) final training loss per seed: {' / '.join(finals)}; "
               f"{time.perf_counter() - start:.0f} s")
     first = args.out / args.variants.split(",")[0]
-    print(f"dead hidden units of 8 at initialisation, per seed of (b): {dead_units_at_init(first)}")
+    for seed, share in enumerate(units_at_init(first, args.seeds)):
+        print(f"seed {seed}: its initial decoder's 8 hidden units active on {np.round(share, 2).tolist()} of the "
+              f"goals; dead {int((share == 0).sum())}")
+    if args.swap:
+        for part in ("all", "decoder", "encoder", "hyper-hidden", "hyper-out-w"):
+            swap_init(args.out / f"swap-{part}", part)
 
 
 if __name__ == "__main__":
