@@ -13,8 +13,12 @@ on which each unit is active. With ``--swap``, scenario (b) of the preset as it 
 one part of its initial parameters taken from seed 2's (``meta.train.init_runs`` patched in this process):
 ``all``, ``decoder`` (the generated decoders' centre, the hypernetwork's output bias: a He-initialised decoder),
 ``encoder``, ``hyper-hidden`` (the hypernetwork's hidden layers) and ``hyper-out-w`` (its output weights).
+With ``--centred``, (b) of the preset is trained again for every seed with the initial decoder's hidden biases set
+to -mean(alpha) W1 (the mean over the sub-policy's latents of 2000 workspace goals), so that each unit's boundary
+passes through the latents' centre instead of the origin: the candidate fix, as an experiment (not the code's).
 
 Usage: python benchmarks/quick_seeds.py --out DIR [--variants base,tail,policy,e300,mb32] [--seeds 3] [--swap]
+       [--centred]
 """
 
 import argparse
@@ -63,13 +67,18 @@ def init_key(seed: int) -> jax.Array:
     return jax.random.split(jax.random.fold_in(jax.random.fold_in(key, 20), 0))[0]
 
 
-def units_at_init(run: Path, seeds: int) -> list[np.ndarray]:
-    """Per training seed of (b): the share of 2000 workspace goals on which each hidden unit of the generated
-    decoder at z = 0 is active, over the run's sub-policy latents, with ours' initial parameters."""
+def workspace_latents(run: Path) -> jax.Array:
+    """The run's sub-policy latents alpha (2000, 6) of 2000 goals drawn uniformly in its workspace box."""
     model = load_model(run / "models" / "b-ours")
     center, half = model.box
     goals = center + half * np.random.default_rng(0).uniform(-1, 1, (2000, 3))
-    alpha = policy_mean(model.policy, box_features(goals, model.box))
+    return policy_mean(model.policy, box_features(goals, model.box))
+
+
+def units_at_init(run: Path, seeds: int) -> list[np.ndarray]:
+    """Per training seed of (b): the share of 2000 workspace goals on which each hidden unit of the generated
+    decoder at z = 0 is active, over the run's sub-policy latents, with ours' initial parameters."""
+    alpha = workspace_latents(run)
     shares = []
     for seed in range(seeds):
         params = init(init_key(seed), MethodConfig(method="ours"))
@@ -107,12 +116,40 @@ def swap_init(out: Path, part: str, donor: int = 2) -> None:
           f"{results['scenarios']['b']['methods']['ours']['mean_cm']:.2f} cm, final training loss {curve[-1][0]:.1f}")
 
 
+def centred(out: Path, alpha: jax.Array, seeds: int) -> None:
+    """(b) of the quick preset with the initial decoder's hidden biases -mean(alpha) W1 (module docstring)."""
+    original = meta_train.init_runs
+    mean = jnp.mean(alpha, axis=0)
+
+    def patched(keys, method):
+        params = original(keys, method)
+        last = dict(params["hypernet"][-1])
+        b = last["b"]  # (R, 938): each run's decoder centre, W1 its first 48 values
+        w1 = b[:, :48].reshape(-1, 6, 8)
+        last["b"] = b.at[:, 48:56].set(-jnp.einsum("i,rij->rj", mean, w1))
+        return {**params, "hypernet": params["hypernet"][:-1] + [last]}
+
+    meta_train.init_runs = patched
+    try:
+        cfg = dataclasses.replace(PRESETS["quick"], seeds=seeds, scenarios=("b",), methods=("ours",))
+        results = reproduce(out, cfg, preset="quick")
+    finally:
+        meta_train.init_runs = original
+    finals = [json.loads((out / "units" / "b" / "ours" / f"seed-{k}" / "eval.json").read_text())["curve"][-1][0]
+              for k in range(seeds)]
+    ours = results["scenarios"]["b"]["methods"]["ours"]
+    print(f"centred initial decoders: (b) ours {ours['mean_cm']:.2f} cm "
+          f"({' / '.join(f'{x:.2f}' for x in ours['seeds']['mean_cm'])}), final training losses "
+          f"{' / '.join(f'{x:.1f}' for x in finals)}")
+
+
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--out", type=Path, required=True, help="a new directory for the runs")
     parser.add_argument("--variants", default="base,tail,policy,e300,mb32")
     parser.add_argument("--seeds", type=int, default=3, help="training seeds per variant")
     parser.add_argument("--swap", action="store_true", help="seed 0 with parts of seed 2's initialisation")
+    parser.add_argument("--centred", action="store_true", help="(b) with centred initial decoders, every seed")
     args = parser.parse_args()
     for name in args.variants.split(","):
         cfg = variant_config(name, args.seeds)
@@ -137,6 +174,8 @@ def main():
     if args.swap:
         for part in ("all", "decoder", "encoder", "hyper-hidden", "hyper-out-w"):
             swap_init(args.out / f"swap-{part}", part)
+    if args.centred:
+        centred(args.out / "centred", workspace_latents(first), args.seeds)
 
 
 if __name__ == "__main__":
