@@ -124,8 +124,8 @@ PREVIOUS_ITERATIONS = 150
 
 def iterations(robots, targets, counts=(20, 30, 50, 75), rounds: int = 3):
     """Each count once per round, the rounds interleaved as in :func:`chunk_sizes`; the baseline: 150."""
-    default = PREVIOUS_ITERATIONS
-    cfgs = {count: IKConfig(iterations=count) for count in (default, *counts)}
+    baseline = PREVIOUS_ITERATIONS
+    cfgs = {count: IKConfig(iterations=count) for count in (baseline, *counts)}
     out, times = {}, {count: [] for count in cfgs}
     for count, cfg in cfgs.items():
         out[count] = solve_ik(robots, targets, key=jax.random.PRNGKey(0), cfg=cfg)  # compiles
@@ -134,15 +134,16 @@ def iterations(robots, targets, counts=(20, 30, 50, 75), rounds: int = 3):
             t = time.perf_counter()
             solve_ik(robots, targets, key=jax.random.PRNGKey(0), cfg=cfg)
             times[count].append(time.perf_counter() - t)
-    base = np.array(times[default])
+    base = np.array(times[baseline])
     for count, cfg in cfgs.items():
         q, err = out[count]
         ratio = base / np.array(times[count])
-        deg = np.degrees(np.abs(q - out[default][0])).max(axis=-1)
+        deg = np.degrees(np.abs(q - out[baseline][0])).max(axis=-1)
         mark = " (the default)" if count == IKConfig().iterations else ""
         print(f"{count:3d} iterations{mark}: {err.size / np.median(times[count]):.3e} solves/s (median of {rounds} "
-              f"rounds; {ratio.min():.2f}-{ratio.max():.2f}x {default}'s), success {(err <= cfg.tolerance).mean():.4f},"
-              f" postures from {default}'s: median {np.median(deg):.3f} deg, 99% {np.percentile(deg, 99):.2f}, max "
+              f"rounds; {ratio.min():.2f}-{ratio.max():.2f}x {baseline}'s), success "
+              f"{(err <= cfg.tolerance).mean():.4f}, postures from {baseline}'s: median {np.median(deg):.3f} deg, "
+              f"99% {np.percentile(deg, 99):.2f}, max "
               f"{deg.max():.2f}")
 
 
