@@ -143,8 +143,7 @@ def iterations(robots, targets, counts=(20, 30, 50, 75), rounds: int = 3):
         print(f"{count:3d} iterations{mark}: {err.size / np.median(times[count]):.3e} solves/s (median of {rounds} "
               f"rounds; {ratio.min():.2f}-{ratio.max():.2f}x {baseline}'s), success "
               f"{(err <= cfg.tolerance).mean():.4f}, postures from {baseline}'s: median {np.median(deg):.3f} deg, "
-              f"99% {np.percentile(deg, 99):.2f}, max "
-              f"{deg.max():.2f}")
+              f"99% {np.percentile(deg, 99):.2f}, max {deg.max():.2f}")
 
 
 def main():

@@ -22,6 +22,7 @@ Usage: python benchmarks/quick_seeds.py --out DIR [--variants base,tail,policy,e
 """
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import time
@@ -32,11 +33,10 @@ import jax.numpy as jnp
 import numpy as np
 
 import armfleet.meta.train as meta_train
-from armfleet.eval.reproduce import PRESETS, reproduce
-from armfleet.eval.reproduce import SEED_STREAM
+from armfleet.eval.reproduce import PRESETS, Run, reproduce
 from armfleet.executors import ExecutorConfig, make_executor
 from armfleet.meta.methods import MethodConfig, init, mlp
-from armfleet.models.decoder import unflatten
+from armfleet.models.decoder import ALPHA_DIM, HIDDEN, unflatten
 from armfleet.policy.adapted import load_model
 from armfleet.policy.subpolicy import policy_mean
 from armfleet.rollout import box_features
@@ -59,12 +59,32 @@ def variant_config(name: str, seeds: int = 3):
                                labels="policy" if "policy" in parts else quick.labels)
 
 
+QUICK_B = dataclasses.replace(PRESETS["quick"], scenarios=("b",), methods=("ours",))
+
+
 def init_key(seed: int) -> jax.Array:
-    """The key of ours' initial parameters in scenario (b) for training seed ``seed`` of a run with --seed 0 (the
-    run key's seed stream, key stream 20, split 0, its first half: ``Run.unit_method``, ``meta_train_runs``)."""
-    run_key = jax.random.PRNGKey(0)
-    key = run_key if seed == 0 else jax.random.fold_in(run_key, SEED_STREAM + seed)
+    """The key of ours' initial parameters in scenario (b) for training seed ``seed`` of the quick preset
+    (``Run.seed_key``, then key stream 20 and split 0 as ``Run.unit_method`` folds them, and the first half as
+    ``meta_train_runs`` splits it)."""
+    key = Run(Path("."), QUICK_B, attach=True).seed_key(seed)
     return jax.random.split(jax.random.fold_in(jax.random.fold_in(key, 20), 0))[0]
+
+
+def final_losses(out: Path, seeds: int) -> list[float]:
+    """The final training loss (the last epoch's mean) of ours in (b) for each training seed of the run at out."""
+    return [json.loads((out / "units" / "b" / "ours" / f"seed-{k}" / "eval.json").read_text())["curve"][-1][0]
+            for k in range(seeds)]
+
+
+@contextlib.contextmanager
+def initialised_by(patched):
+    """``meta.train.init_runs`` replaced by ``patched(original, keys, method)`` in this process, for the block."""
+    original = meta_train.init_runs
+    meta_train.init_runs = lambda keys, method: patched(original, keys, method)
+    try:
+        yield
+    finally:
+        meta_train.init_runs = original
 
 
 def workspace_latents(run: Path) -> jax.Array:
@@ -90,53 +110,42 @@ def units_at_init(run: Path, seeds: int) -> list[np.ndarray]:
 def swap_init(out: Path, part: str, donor: int = 2) -> None:
     """Scenario (b) of the quick preset, training seed 0, with ``part`` of its initial parameters from seed
     ``donor``'s (module docstring)."""
-    original = meta_train.init_runs
-    other = original(init_key(donor)[None], MethodConfig(method="ours"))
+    other = meta_train.init_runs(init_key(donor)[None], MethodConfig(method="ours"))
 
-    def patched(keys, method):
+    def patched(original, keys, method):
         mine = original(keys, method)
-        last = dict(mine["hypernet"][-1])
         if part == "all":
             return other
         if part == "encoder":
             return {**mine, "encoder": other["encoder"]}
         if part == "hyper-hidden":
             return {**mine, "hypernet": other["hypernet"][:-1] + mine["hypernet"][-1:]}
-        last["w" if part == "hyper-out-w" else "b"] = other["hypernet"][-1]["w" if part == "hyper-out-w" else "b"]
+        field = "w" if part == "hyper-out-w" else "b"  # "decoder": the output bias, the decoders' centre
+        last = {**mine["hypernet"][-1], field: other["hypernet"][-1][field]}
         return {**mine, "hypernet": mine["hypernet"][:-1] + [last]}
 
-    meta_train.init_runs = patched
-    try:
-        cfg = dataclasses.replace(PRESETS["quick"], seeds=1, scenarios=("b",), methods=("ours",))
-        results = reproduce(out, cfg, preset="quick")
-    finally:
-        meta_train.init_runs = original
-    curve = json.loads((out / "units" / "b" / "ours" / "seed-0" / "eval.json").read_text())["curve"]
+    with initialised_by(patched):
+        results = reproduce(out, dataclasses.replace(QUICK_B, seeds=1), preset="quick")
     print(f"seed 0 with seed {donor}'s initial {part}: (b) ours "
-          f"{results['scenarios']['b']['methods']['ours']['mean_cm']:.2f} cm, final training loss {curve[-1][0]:.1f}")
+          f"{results['scenarios']['b']['methods']['ours']['mean_cm']:.2f} cm, final training loss "
+          f"{final_losses(out, 1)[0]:.1f}")
 
 
 def centred(out: Path, alpha: jax.Array, seeds: int) -> None:
     """(b) of the quick preset with the initial decoder's hidden biases -mean(alpha) W1 (module docstring)."""
-    original = meta_train.init_runs
     mean = jnp.mean(alpha, axis=0)
+    n_w1 = ALPHA_DIM * HIDDEN  # the decoder's flat parameters begin with W1 (ALPHA_DIM, HIDDEN), then b1
 
-    def patched(keys, method):
+    def patched(original, keys, method):
         params = original(keys, method)
-        last = dict(params["hypernet"][-1])
-        b = last["b"]  # (R, 938): each run's decoder centre, W1 its first 48 values
-        w1 = b[:, :48].reshape(-1, 6, 8)
-        last["b"] = b.at[:, 48:56].set(-jnp.einsum("i,rij->rj", mean, w1))
+        b = params["hypernet"][-1]["b"]  # (R, 938): each run's decoder centre
+        w1 = b[:, :n_w1].reshape(-1, ALPHA_DIM, HIDDEN)
+        last = {**params["hypernet"][-1], "b": b.at[:, n_w1:n_w1 + HIDDEN].set(-jnp.einsum("i,rij->rj", mean, w1))}
         return {**params, "hypernet": params["hypernet"][:-1] + [last]}
 
-    meta_train.init_runs = patched
-    try:
-        cfg = dataclasses.replace(PRESETS["quick"], seeds=seeds, scenarios=("b",), methods=("ours",))
-        results = reproduce(out, cfg, preset="quick")
-    finally:
-        meta_train.init_runs = original
-    finals = [json.loads((out / "units" / "b" / "ours" / f"seed-{k}" / "eval.json").read_text())["curve"][-1][0]
-              for k in range(seeds)]
+    with initialised_by(patched):
+        results = reproduce(out, dataclasses.replace(QUICK_B, seeds=seeds), preset="quick")
+    finals = final_losses(out, seeds)
     ours = results["scenarios"]["b"]["methods"]["ours"]
     print(f"centred initial decoders: (b) ours {ours['mean_cm']:.2f} cm "
           f"({' / '.join(f'{x:.2f}' for x in ours['seeds']['mean_cm'])}), final training losses "
@@ -161,11 +170,8 @@ def main():
             seeds = " / ".join(f"{x:.2f}" for x in ours["seeds"]["mean_cm"])
             print(f"{name:12s} ({scenario}) ours {ours['mean_cm']:.2f} cm ({seeds}), no adaptation "
                   f"{none['mean_cm']:.2f}")
-        finals = []
-        for k in range(cfg.seeds):
-            curve = json.loads((out / "units" / "b" / "ours" / f"seed-{k}" / "eval.json").read_text())["curve"]
-            finals.append(f"{curve[-1][0]:.1f}")
-        print(f"{name:12s} (b) final training loss per seed: {' / '.join(finals)}; "
+        finals = " / ".join(f"{x:.1f}" for x in final_losses(out, cfg.seeds))
+        print(f"{name:12s} (b) final training loss per seed: {finals}; "
               f"{time.perf_counter() - start:.0f} s")
     first = args.out / args.variants.split(",")[0]
     for seed, share in enumerate(units_at_init(first, args.seeds)):
