@@ -1,24 +1,23 @@
 """The quick preset's ours in scenarios (a) and (b) with 3 training seeds (the preset itself trains one), under
 protocol variants: is a smoke run's one seed typical? The README's "One slow test fails" paragraph.
 
-Variants (comma-separated, each a fresh run directory under --out): ``base`` (the preset as it is), ``tail`` (the
-paper preset's rate: Adam 4e-3, decayed over the last 10% of the steps), ``policy`` (the paper preset's labels
-alpha' = pi(end position)), ``e300`` (300 epochs, twice the preset's), ``mb32`` (meta-batch 32); joined with
-``-`` they combine (``policy-tail``). Prints each scenario's mean reaching error (cm) with each seed's, no
+Variants (comma-separated, each a fresh run directory under --out): ``base`` (the preset as it is), ``plain``
+(the first releases' initialisation, ``TrainConfig.centred_init`` False: the initial decoders' hidden biases 0),
+``tail`` (the paper preset's rate: Adam 4e-3, decayed over the last 10% of the steps), ``policy`` (the paper
+preset's labels alpha' = pi(end position)), ``e300`` (300 epochs, twice the preset's), ``mb32`` (meta-batch 32);
+joined with ``-`` they combine (``plain-tail``). Prints each scenario's mean reaching error (cm) with each seed's, no
 adaptation's, and each seed's final training loss in (b) (the mean over the last epoch's steps). Then, for the
-first variant's run, the hidden units of ours' generated decoder (8 ReLUs on the 6 latents) that start dead, at
-initialisation, over the sub-policy's latents of 2000 workspace goals, per training seed of (b): the picking
-experiment's meta-training stalled that way (``picking.experiment.meta_latents``), and the share of those goals
-on which each unit is active. With ``--swap``, scenario (b) of the preset as it is is trained again for seed 0 with
+first variant's run, per training seed of (b), the share of the sub-policy's latents of 2000 workspace goals on
+which each hidden unit of ours' generated decoder (8 ReLUs on the 6 latents) is active at initialisation, plain
+and centred on those latents' mean (the picking experiment's meta-training stalled on dead units,
+``picking.experiment.meta_latents``). With ``--swap``, scenario (b) of ``plain`` is trained again for seed 0 with
 one part of its initial parameters taken from seed 2's (``meta.train.init_runs`` patched in this process):
 ``all``, ``decoder`` (the generated decoders' centre, the hypernetwork's output bias: a He-initialised decoder),
-``encoder``, ``hyper-hidden`` (the hypernetwork's hidden layers) and ``hyper-out-w`` (its output weights).
-With ``--centred``, (b) of the preset is trained again for every seed with the initial decoder's hidden biases set
-to -mean(alpha) W1 (the mean over the sub-policy's latents of 2000 workspace goals), so that each unit's boundary
-passes through the latents' centre instead of the origin: the candidate fix, as an experiment (not the code's).
+``encoder``, ``hyper-hidden`` (the hypernetwork's hidden layers) and ``hyper-out-w`` (its output weights): how
+the plain initialisation's stall was traced to the initial decoder.
 
-Usage: python benchmarks/quick_seeds.py --out DIR [--variants base,tail,policy,e300,mb32] [--seeds 3] [--swap]
-       [--centred]
+Usage: python benchmarks/quick_seeds.py --out DIR [--variants base,plain,tail,policy,e300,mb32] [--seeds 3]
+       [--swap]
 """
 
 import argparse
@@ -35,8 +34,8 @@ import numpy as np
 import armfleet.meta.train as meta_train
 from armfleet.eval.reproduce import PRESETS, Run, reproduce
 from armfleet.executors import ExecutorConfig, make_executor
-from armfleet.meta.methods import MethodConfig, init, mlp
-from armfleet.models.decoder import ALPHA_DIM, HIDDEN, unflatten
+from armfleet.meta.methods import MethodConfig, mlp
+from armfleet.models.decoder import unflatten
 from armfleet.policy.adapted import load_model
 from armfleet.policy.subpolicy import policy_mean
 from armfleet.rollout import box_features
@@ -45,10 +44,13 @@ from armfleet.rollout import box_features
 def variant_config(name: str, seeds: int = 3):
     quick = PRESETS["quick"]
     parts = set(name.split("-"))
-    unknown = parts - {"base", "tail", "policy", "e300", "mb32"}
+    unknown = parts - {"base", "plain", "tail", "policy", "e300", "mb32"}
     if unknown:
-        raise SystemExit(f"unknown variant part(s) {sorted(unknown)}: choose from base, tail, policy, e300, mb32")
+        raise SystemExit(f"unknown variant part(s) {sorted(unknown)}: choose from base, plain, tail, policy, e300, "
+                         "mb32")
     train = quick.train
+    if "plain" in parts:
+        train = dataclasses.replace(train, centred_init=False)
     if "tail" in parts:
         train = dataclasses.replace(train, learning_rate=4e-3, schedule="tail")
     if "e300" in parts:
@@ -60,6 +62,7 @@ def variant_config(name: str, seeds: int = 3):
 
 
 QUICK_B = dataclasses.replace(PRESETS["quick"], scenarios=("b",), methods=("ours",))
+PLAIN_B = dataclasses.replace(QUICK_B, train=dataclasses.replace(QUICK_B.train, centred_init=False))
 
 
 def init_key(seed: int) -> jax.Array:
@@ -78,9 +81,10 @@ def final_losses(out: Path, seeds: int) -> list[float]:
 
 @contextlib.contextmanager
 def initialised_by(patched):
-    """``meta.train.init_runs`` replaced by ``patched(original, keys, method)`` in this process, for the block."""
+    """``meta.train.init_runs`` replaced by ``patched(original, keys, method, centre)`` in this process, for the
+    block."""
     original = meta_train.init_runs
-    meta_train.init_runs = lambda keys, method: patched(original, keys, method)
+    meta_train.init_runs = lambda keys, method, centre=None: patched(original, keys, method, centre)
     try:
         yield
     finally:
@@ -95,25 +99,27 @@ def workspace_latents(run: Path) -> jax.Array:
     return policy_mean(model.policy, box_features(goals, model.box))
 
 
-def units_at_init(run: Path, seeds: int) -> list[np.ndarray]:
+def units_at_init(run: Path, seeds: int, centred: bool) -> list[np.ndarray]:
     """Per training seed of (b): the share of 2000 workspace goals on which each hidden unit of the generated
-    decoder at z = 0 is active, over the run's sub-policy latents, with ours' initial parameters."""
+    decoder at z = 0 is active, over the run's sub-policy latents, with ours' initial parameters, plain or
+    centred on those latents' mean (meta-training centres on its labels' mean, near it)."""
     alpha = workspace_latents(run)
     shares = []
     for seed in range(seeds):
-        params = init(init_key(seed), MethodConfig(method="ours"))
-        w1, b1, _, _ = unflatten(mlp(params["hypernet"], jnp.zeros(2, jnp.float32)))
+        cfg = MethodConfig(method="ours")
+        params = meta_train.init_runs(init_key(seed)[None], cfg, np.asarray(alpha).mean(0)[None] if centred else None)
+        w1, b1, _, _ = unflatten(mlp(meta_train.run_params(params, 0)["hypernet"], jnp.zeros(2, jnp.float32)))
         shares.append(np.sort(np.asarray(jax.nn.relu(alpha @ w1 + b1) > 0).mean(0)))
     return shares
 
 
 def swap_init(out: Path, part: str, donor: int = 2) -> None:
-    """Scenario (b) of the quick preset, training seed 0, with ``part`` of its initial parameters from seed
-    ``donor``'s (module docstring)."""
+    """Scenario (b) of the quick preset with the plain initialisation, training seed 0, with ``part`` of its
+    initial parameters from seed ``donor``'s (module docstring)."""
     other = meta_train.init_runs(init_key(donor)[None], MethodConfig(method="ours"))
 
-    def patched(original, keys, method):
-        mine = original(keys, method)
+    def patched(original, keys, method, centre):
+        mine = original(keys, method, centre)
         if part == "all":
             return other
         if part == "encoder":
@@ -125,40 +131,18 @@ def swap_init(out: Path, part: str, donor: int = 2) -> None:
         return {**mine, "hypernet": mine["hypernet"][:-1] + [last]}
 
     with initialised_by(patched):
-        results = reproduce(out, dataclasses.replace(QUICK_B, seeds=1), preset="quick")
+        results = reproduce(out, dataclasses.replace(PLAIN_B, seeds=1), preset="quick")
     print(f"seed 0 with seed {donor}'s initial {part}: (b) ours "
           f"{results['scenarios']['b']['methods']['ours']['mean_cm']:.2f} cm, final training loss "
           f"{final_losses(out, 1)[0]:.1f}")
 
 
-def centred(out: Path, alpha: jax.Array, seeds: int) -> None:
-    """(b) of the quick preset with the initial decoder's hidden biases -mean(alpha) W1 (module docstring)."""
-    mean = jnp.mean(alpha, axis=0)
-    n_w1 = ALPHA_DIM * HIDDEN  # the decoder's flat parameters begin with W1 (ALPHA_DIM, HIDDEN), then b1
-
-    def patched(original, keys, method):
-        params = original(keys, method)
-        b = params["hypernet"][-1]["b"]  # (R, 938): each run's decoder centre
-        w1 = b[:, :n_w1].reshape(-1, ALPHA_DIM, HIDDEN)
-        last = {**params["hypernet"][-1], "b": b.at[:, n_w1:n_w1 + HIDDEN].set(-jnp.einsum("i,rij->rj", mean, w1))}
-        return {**params, "hypernet": params["hypernet"][:-1] + [last]}
-
-    with initialised_by(patched):
-        results = reproduce(out, dataclasses.replace(QUICK_B, seeds=seeds), preset="quick")
-    finals = final_losses(out, seeds)
-    ours = results["scenarios"]["b"]["methods"]["ours"]
-    print(f"centred initial decoders: (b) ours {ours['mean_cm']:.2f} cm "
-          f"({' / '.join(f'{x:.2f}' for x in ours['seeds']['mean_cm'])}), final training losses "
-          f"{' / '.join(f'{x:.1f}' for x in finals)}")
-
-
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--out", type=Path, required=True, help="a new directory for the runs")
-    parser.add_argument("--variants", default="base,tail,policy,e300,mb32")
+    parser.add_argument("--variants", default="base,plain,tail,policy,e300,mb32")
     parser.add_argument("--seeds", type=int, default=3, help="training seeds per variant")
     parser.add_argument("--swap", action="store_true", help="seed 0 with parts of seed 2's initialisation")
-    parser.add_argument("--centred", action="store_true", help="(b) with centred initial decoders, every seed")
     args = parser.parse_args()
     for name in args.variants.split(","):
         cfg = variant_config(name, args.seeds)
@@ -174,14 +158,13 @@ def main():
         print(f"{name:12s} (b) final training loss per seed: {finals}; "
               f"{time.perf_counter() - start:.0f} s")
     first = args.out / args.variants.split(",")[0]
-    for seed, share in enumerate(units_at_init(first, args.seeds)):
-        print(f"seed {seed}: its initial decoder's 8 hidden units active on {np.round(share, 2).tolist()} of the "
-              f"goals; dead {int((share == 0).sum())}")
+    for centred in (False, True):
+        for seed, share in enumerate(units_at_init(first, args.seeds, centred)):
+            print(f"seed {seed}, {'centred' if centred else 'plain'}: its initial decoder's 8 hidden units active on "
+                  f"{np.round(share, 2).tolist()} of the goals; dead {int((share == 0).sum())}")
     if args.swap:
         for part in ("all", "decoder", "encoder", "hyper-hidden", "hyper-out-w"):
             swap_init(args.out / f"swap-{part}", part)
-    if args.centred:
-        centred(args.out / "centred", workspace_latents(first), args.seeds)
 
 
 if __name__ == "__main__":

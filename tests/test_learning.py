@@ -590,6 +590,50 @@ def test_runs_initialised_one_by_one_are_the_vmapped_init_bit_for_bit():
         np.testing.assert_array_equal(a, b)
 
 
+def test_every_methods_initial_decoder_is_centred_on_the_mean_input_and_nothing_else_moves():
+    """TrainConfig.centred_init: each method's centre sets the hidden biases of the one decoder it starts from
+    (ours/AVI/blr: the hypernetwork's output bias; MAML: phi_0; VERSA: the decoder of [alpha, z], z's mean 0) to
+    -mean W1, so every hidden pre-activation alpha W1 + b1 is 0 at the mean input; every other number keeps its
+    bits. Each run gets its own mean."""
+    from armfleet.meta.methods import REGISTRY
+    from armfleet.meta.train import init_runs
+    from armfleet.models.decoder import ALPHA_DIM, HIDDEN, n_params, unflatten
+
+    keys = jax.random.split(jax.random.PRNGKey(4), 2)
+    mean = np.array([[5.8, -2.0, 0.3, 1.1, -0.7, 2.4], [-1.0, 0.5, 3.0, 0.0, 2.2, -4.1]])
+    for method in METHODS:
+        cfg = MethodConfig(method=method)
+        assert REGISTRY[method].centre is not None, method
+        plain, centred = init_runs(keys, cfg), init_runs(keys, cfg, mean)
+        assert jax.tree_util.tree_structure(plain) == jax.tree_util.tree_structure(centred)
+        moved = [(a, b) for a, b in zip(jax.tree_util.tree_leaves(plain), jax.tree_util.tree_leaves(centred))
+                 if not np.array_equal(a, b)]
+        assert len(moved) == 1, method  # one decoder vector, per run
+        before, after = (np.asarray(x) for x in moved[0])
+        assert after.dtype == before.dtype == np.float32 and after.shape == before.shape, method
+        in_dim = next(d for d in (ALPHA_DIM, ALPHA_DIM + 2) if n_params(d) == before.shape[-1])
+        lo, hi = in_dim * HIDDEN, (in_dim + 1) * HIDDEN  # b1's place in the flat vector
+        np.testing.assert_array_equal(np.delete(after, np.s_[lo:hi], axis=-1),
+                                      np.delete(before, np.s_[lo:hi], axis=-1))
+        for s in range(2):
+            w1, b1, _, _ = unflatten(after[s], in_dim)
+            x = np.concatenate([mean[s], np.zeros(in_dim - ALPHA_DIM)])
+            pre = x @ np.asarray(w1, np.float64) + np.asarray(b1, np.float64)
+            assert np.abs(pre).max() < 1e-5 * (1 + np.abs(x) @ np.abs(np.asarray(w1))).max(), method
+            assert np.abs(b1).max() > 0.1, method  # it was 0 (He init) and moved
+
+
+def test_the_mean_decoder_input_is_over_each_runs_training_robots_valid_pairs(rng):
+    from armfleet.meta.train import TaskData, mean_inputs
+
+    alpha, valid = rng.normal(size=(5, 7, 6)), (rng.uniform(size=(5, 7)) > 0.3).astype(np.float32)
+    ids = np.array([[0, 2, 3], [1, 4, 0]])
+    got = mean_inputs(TaskData(alpha=alpha, tau=np.zeros((5, 7, 98)), valid=valid), ids)
+    for s, row in enumerate(ids):
+        pairs = [alpha[r, n] for r in row for n in range(7) if valid[r, n]]
+        np.testing.assert_allclose(got[s], np.mean(pairs, axis=0), rtol=1e-12)
+
+
 def test_a_chunk_of_steps_gives_the_bits_of_one_call_per_step(tiny_fleet):
     """meta_train_runs runs up to STEP_CHUNK steps per call (a loop inside one program: one dispatch per chunk).
     Two runs of ours (second order) and of maml, 2 epochs of 19 steps each (one chunk of 32, then 6): params, Adam

@@ -49,7 +49,7 @@ import numpy as np
 
 from armfleet.errors import ConfigError
 from armfleet.meta.linalg import cholesky, solve_upper, spd_solve
-from armfleet.models.decoder import ALPHA_DIM, OUT, decode, init_decoder, n_params, trajectory_loss
+from armfleet.models.decoder import ALPHA_DIM, HIDDEN, OUT, decode, init_decoder, n_params, trajectory_loss
 from armfleet.models.mlp import gaussian_kl, init_mlp, mlp
 
 METHODS = ("ours", "maml", "versa", "avi", "blr")
@@ -172,6 +172,33 @@ def end_loss(pred, query_weight, target: EndTarget):
     else:
         err = jnp.sum((tool_points(target.kin, last) - target.ends) ** 2, axis=-1) / END_SCALE**2
     return jnp.sum(err * query_weight) / jnp.maximum(jnp.sum(query_weight), 1.0)
+
+
+def centred_decoder(phi, mean):
+    """Flat decoder parameters phi (..., in_dim * 8 + 8 + 8 * 98 + 98) with their hidden biases set to
+    b1 = -mean W1 (mean (..., in_dim), the decoder's mean input): each hidden unit's boundary passes through the
+    inputs' centre instead of the origin, so that it is active on part of the inputs whatever W1 draws (beyond
+    the paper; :attr:`armfleet.meta.train.TrainConfig.centred_init`). NumPy, float32; W1 and the rest unchanged."""
+    phi, mean = np.array(phi, np.float32), np.asarray(mean, np.float64)
+    in_dim = mean.shape[-1]
+    w1 = phi[..., :in_dim * HIDDEN].reshape(*phi.shape[:-1], in_dim, HIDDEN).astype(np.float64)
+    phi[..., in_dim * HIDDEN:(in_dim + 1) * HIDDEN] = -np.einsum("...i,...ij->...j", mean, w1)
+    return phi
+
+
+def _centre_hypernet(params, mean):  # ours, AVI, blr: the generated decoders' centre, the output bias
+    last = {**params["hypernet"][-1], "b": centred_decoder(params["hypernet"][-1]["b"], mean)}
+    return {**params, "hypernet": [*params["hypernet"][:-1], last]}
+
+
+def _centre_maml(params, mean):  # MAML: its one initial decoder phi_0
+    return {**params, "phi": centred_decoder(params["phi"], mean)}
+
+
+def _centre_versa(params, mean):  # VERSA: the decoder of [alpha, z]; z's mean is its prior's, 0
+    mean = np.asarray(mean, np.float64)
+    return {**params, "decoder": centred_decoder(params["decoder"], np.concatenate(
+        [mean, np.zeros((*mean.shape[:-1], Z_DIM))], axis=-1))}
 
 
 def _inner_lr(cfg: MethodConfig) -> dict:
@@ -661,7 +688,9 @@ class Method(NamedTuple):
     compiled program per shape (blr: its adaptation is thousands of small operations, the ratio's grid search,
     the leave-one-out posteriors and the task-space step, which run one by one compiled about 830 programs on a
     cold ``armfleet adapt``); the other methods adapt operation by operation, as their committed figures were
-    made (compiled, the same maths gives other float roundings)."""
+    made (compiled, the same maths gives other float roundings); ``centre(params, mean) -> params``: the initial
+    params (one run's, or S runs' stacked, NumPy) with the decoder(s) they start from centred on the mean
+    decoder input ``mean`` ((6,) or (S, 6)), :func:`centred_decoder`."""
 
     init: object
     adapt: object
@@ -676,19 +705,24 @@ class Method(NamedTuple):
     trained_as: str | None = None
     end_noise: object = None
     compiled: bool = False
+    centre: object = None
 
 
 #: the registry of meta-learners: the paper's four, and ``blr`` (beyond the paper: ours, then a closed-form
 #: Bayesian last-layer step, :func:`blr_posterior`)
 REGISTRY: dict[str, Method] = {
-    "ours": Method(_ours_init, _ours_adapt, _decoder_predict, task_latent=True, single_solution=False),
-    "maml": Method(_maml_init, _maml_adapt, _decoder_predict, task_latent=False, single_solution=True),
-    "versa": Method(_versa_init, _versa_adapt, _versa_predict, task_latent=True, single_solution=False),
-    "avi": Method(_avi_init, _generated, _decoder_predict, task_latent=True, single_solution=False),
+    "ours": Method(_ours_init, _ours_adapt, _decoder_predict, task_latent=True, single_solution=False,
+                   centre=_centre_hypernet),
+    "maml": Method(_maml_init, _maml_adapt, _decoder_predict, task_latent=False, single_solution=True,
+                   centre=_centre_maml),
+    "versa": Method(_versa_init, _versa_adapt, _versa_predict, task_latent=True, single_solution=False,
+                    centre=_centre_versa),
+    "avi": Method(_avi_init, _generated, _decoder_predict, task_latent=True, single_solution=False,
+                  centre=_centre_hypernet),
     "blr": Method(_blr_init, _blr_adapt, _decoder_predict, task_latent=True, single_solution=False,
                   sample=_blr_sample, aux_loss=_blr_aux, train_adapt=_ours_adapt,
                   calibrated=("log_ratio", "log_noise"), point=True, trained_as="ours",
-                  end_noise=_blr_end_noise, compiled=True),
+                  end_noise=_blr_end_noise, compiled=True, centre=_centre_hypernet),
 }
 
 

@@ -58,6 +58,13 @@ class TrainConfig:
     #: at least this many steps (None: epochs x steps per epoch, the paper's rule): a training on few robots,
     #: whose epochs are few steps, gets more epochs; ``max_steps`` wins where both bind, see :func:`epochs_for`
     min_steps: int | None = None
+    #: start every run's decoder(s) with its hidden biases -mean(alpha) W1, the mean over its training robots'
+    #: valid pairs (:func:`armfleet.meta.methods.centred_decoder`; beyond the paper): He-initialised biases are 0,
+    #: each unit's boundary then passes through the origin, and the latents sit off it (component means up to 5.8
+    #: in the quick preset, 2.8 in the paper preset), so most units start active on few goals; measured (the
+    #: README's reaching section): in the quick preset's (b) 3 of 8 training seeds of ours stalled without it,
+    #: none with it. False: the first releases' initialisation (the picking experiment's, not measured there)
+    centred_init: bool = True
 
     def __post_init__(self):
         for name in ("epochs", "meta_batch", "query"):
@@ -302,13 +309,26 @@ def run_params(params: dict, s) -> dict:
     return jax.tree_util.tree_map(lambda a: jax.device_put(np.asarray(a)[s]), params)
 
 
-def init_runs(keys: jax.Array, method: MethodConfig) -> dict:
+def init_runs(keys: jax.Array, method: MethodConfig, centre: np.ndarray | None = None) -> dict:
     """The initial meta-parameters of S runs (keys (S,)), stacked on a leading axis: the vmapped ``init``'s bits
     (tested). Drawn eagerly, as a jitted init draws other bits, and run by run, so that its many small programs
     do not depend on S (vmapped, every number of runs compiled them again). Stacked on the host and put on the
-    device as it is (``jnp.asarray`` would compile a program per shape to stage it)."""
+    device as it is (``jnp.asarray`` would compile a program per shape to stage it). ``centre`` (S, 6): each
+    run's decoders start centred on that mean input (``Method.centre``, :attr:`TrainConfig.centred_init`)."""
     runs = [init(k, method) for k in keys]
-    return jax.tree_util.tree_map(lambda *leaves: jax.device_put(np.stack(leaves)), *runs)
+    params = jax.tree_util.tree_map(lambda *leaves: np.stack(leaves), *runs)
+    if centre is not None:
+        params = REGISTRY[method.method].centre(params, centre)
+    return jax.tree_util.tree_map(jax.device_put, params)
+
+
+def mean_inputs(data: TaskData, train_ids) -> np.ndarray:
+    """Each run's mean decoder input (S, 6): alpha over the valid pairs of its training robots (rows of
+    ``train_ids`` (S, n_train)), in float64."""
+    alpha, valid = np.asarray(data.alpha, np.float64), np.asarray(data.valid, np.float64)
+    ids = np.asarray(train_ids)
+    w = valid[ids]  # (S, n_train, N)
+    return np.einsum("srn,srni->si", w, alpha[ids]) / w.sum(axis=(1, 2))[:, None]
 
 
 @partial(jax.jit, static_argnames=("cfg", "total"))
@@ -323,6 +343,7 @@ def make_step(method: MethodConfig, cfg: TrainConfig, data: TaskData, train_ids,
     """The training state of S runs (rows of ``train_ids`` (S, n_train), keys (S,)) and its bound step
     ``step(state, i, n=None) -> (state, losses)``: step i alone (losses (S,)), or with ``n`` (1 <= n <=
     STEP_CHUNK) steps i .. i + n - 1 in one call (losses (n, S)): exactly what :func:`meta_train_runs` executes."""
+    centre = mean_inputs(data, train_ids) if cfg.centred_init else None
     data = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), data)
     n_query = query_size(cfg, data)
     n_train = np.asarray(train_ids).shape[-1]
@@ -331,7 +352,7 @@ def make_step(method: MethodConfig, cfg: TrainConfig, data: TaskData, train_ids,
     ids, counts, draw = step_ids(cfg, data, train_ids)
     static = {"method": method, "cfg": step_config(cfg), "n_query": n_query, "total": schedule_steps(cfg, n_train),
               "draw": draw}
-    params = init_runs(k_init, method)
+    params = init_runs(k_init, method, centre)
     opt_state = _init_states(params, cfg=static["cfg"], total=static["total"])
 
     def step(state, i, n=None):

@@ -68,7 +68,9 @@ class PickingConfig:
     joint's origin too, which fixes the tool axis; see :func:`task_data`); end_steps: the last commands whose
     keypoints the term matches (1: the grasp pose; 5: the pre-grasp pose and the descent too, a path term);
     standardize_latents: the methods whose meta-learners see every latent standardised by the fleet latents' mean
-    and spread (:func:`meta_latents`; ours, not MAML: measured there)."""
+    and spread (:func:`meta_latents`; ours, not MAML: measured there); train: the meta-training, with the first
+    releases' initialisation (``centred_init`` False: the committed picking results' own; the centred one was
+    measured in reaching only)."""
 
     fleet: int = 100
     train_scenes: int = 2000
@@ -84,7 +86,7 @@ class PickingConfig:
     vae: VAEConfig = VAEConfig(steps=3000)
     cnn: CNNConfig = CNNConfig(epochs=10)
     em: PickEMConfig = PickEMConfig()
-    train: TrainConfig = TrainConfig(epochs=1000, learning_rate=1e-3)
+    train: TrainConfig = TrainConfig(epochs=1000, learning_rate=1e-3, centred_init=False)
     grippers: tuple[float, ...] = TEST_GRIPPERS
     end_keypoints: int = 2
     end_steps: int = 1
@@ -123,7 +125,8 @@ PRESETS = {
     # the area (picking.ik.area_seed) 91.8-93.0%, two of the three seeds 98.5-99.5%, the third stuck in all 3 restarts;
     # with ours' latents standardised (meta_latents) one restart per seed suffices (README, picking section)
     "paper": PickingConfig(restarts=1, train_scenes=3000, vae=VAEConfig(steps=4000), cnn=CNNConfig(epochs=16),
-                           train=TrainConfig(epochs=3000, learning_rate=1e-3, end_weight=3.0, schedule="cosine"),
+                           train=TrainConfig(epochs=3000, learning_rate=1e-3, end_weight=3.0, schedule="cosine",
+                                             centred_init=False),
                            end_steps=5),
     # a smoke run of the whole pipeline in a few minutes on 2 cores (1 seed, 600 images, 150 epochs, 40 scenes per
     # gripper): its numbers say nothing about the method
@@ -132,13 +135,13 @@ PRESETS = {
                            vae=VAEConfig(steps=1500), cnn=CNNConfig(epochs=6),
                            em=PickEMConfig(iterations=2, scenes=8, samples=4),
                            train=TrainConfig(epochs=150, meta_batch=8, learning_rate=1e-3, end_weight=3.0,
-                                             schedule="cosine")),
+                                             schedule="cosine", centred_init=False)),
     # the tests' end-to-end run: every stage at toy size
     "tiny": PickingConfig(methods=("ours",), fleet=10, train_scenes=128, fleet_targets=40, eval_scenes=4,
                           demo_scenes=8, samples=4, seeds=1, restarts=1, vae=VAEConfig(steps=200),
                           cnn=CNNConfig(epochs=1),
                           em=PickEMConfig(iterations=1, scenes=2, samples=2, kl_bound=0.5),
-                          train=TrainConfig(epochs=5, meta_batch=4, learning_rate=1e-3)),
+                          train=TrainConfig(epochs=5, meta_batch=4, learning_rate=1e-3, centred_init=False)),
 }
 
 
@@ -148,7 +151,8 @@ def config_dict(cfg: PickingConfig) -> dict:
 
 def config_from_dict(values: dict) -> PickingConfig:
     """:func:`config_dict` inverted: a run's ``config.json`` back as its config. A run written before a setting
-    existed gets the value it ran with (``standardize_latents``: none); an unknown setting is refused."""
+    existed gets the value it ran with (``standardize_latents``: none; ``train.centred_init``: False); an unknown
+    setting is refused."""
 
     def build(cls, values: dict):
         fields = {f.name: f for f in dataclasses.fields(cls)}
@@ -165,7 +169,10 @@ def config_from_dict(values: dict) -> PickingConfig:
             kw[name] = v
         return cls(**kw)
 
-    return build(PickingConfig, {"standardize_latents": [], **values})
+    values = {"standardize_latents": [], **values}
+    if isinstance(values.get("train"), dict):
+        values["train"] = {"centred_init": False, **values["train"]}
+    return build(PickingConfig, values)
 
 
 def wilson95(k: int, n: int) -> tuple[float, float]:
