@@ -104,9 +104,12 @@ def test_end_to_end_adapt_and_act(trained_model, my_robot, tmp_path, rng):
     assert len(summary["per_demo"]) == 5 and summary["end_spread_m"] > 0  # 20 samples of z differ
     goals = np.array([0.45, 0.0, 0.25]) + rng.uniform(-1, 1, (20, 3)) * [0.08, 0.1, 0.06]
     np.savetxt(tmp_path / "goals.csv", goals, delimiter=",")
-    # --max-error-cm 50: this test measures the reach itself (with pinocchio), so act must write every goal
+    # --max-error-cm 50: this test measures the reach itself (with pinocchio), so act must write every goal;
+    # --no-refine: the adapted policy's own commands (act's end refinement, tested in test_act, would bend every
+    # end onto its goal whatever the adaptation did)
     act = subprocess.run([ARMFLEET, "act", "--policy", tmp_path / "adapted", "--goals", tmp_path / "goals.csv",
-                          "--out", tmp_path / "traj.npz", "--max-error-cm", "50"], capture_output=True, text=True)
+                          "--out", tmp_path / "traj.npz", "--max-error-cm", "50", "--no-refine"],
+                         capture_output=True, text=True)
     assert act.returncode == 0, act.stderr[-2000:]
     with np.load(tmp_path / "traj.npz") as npz:
         joints = npz["joints"]
@@ -134,9 +137,11 @@ def test_end_to_end_adapt_and_act(trained_model, my_robot, tmp_path, rng):
     # Threshold: 6 cm mean and under a third of no-adaptation's error. The workspace box is 20 x 24 x 16 cm; the
     # model is small (40 robots, 1000 epochs at meta-batch 8) and this arm is off the training distribution (a
     # tilted axis no training robot has). One training of it is not stable: measured over 5 trainings on this
-    # code (meta-training seeds 0, 1, 2 on data seed 0; data seeds 1 and 2) it reached 5.24, 3.97, 2.49, 1.67 and
-    # 1.73 cm, no adaptation 21.7 cm. The bar is what every one of them does; within a centimetre on every seed
-    # is the goal of the accuracy work (issue 13), not met yet. A broken adaptation lands near no-adaptation.
+    # code (`python benchmarks/adapt_seeds.py`: meta-training seeds 0, 1, 2 on data seed 0; data seeds 1 and 2)
+    # the adapted policy's own commands reached 1.41, 5.13, 1.87, 1.65 and 1.82 cm, no adaptation 21.6-21.7 cm
+    # (an earlier release, before the centred initialisation: 5.24, 3.97, 2.49, 1.67, 1.73). The bar is what
+    # every one of them does; a shipped model does better (test_readme, test_wrong_description). A broken
+    # adaptation lands near no-adaptation.
     assert error.mean() < 0.06, (error.mean(), no_adapt.mean())
     assert error.mean() < no_adapt.mean() / 3, (error.mean(), no_adapt.mean())
     # MuJoCo plays all 20; the video holds the first few (rendering is what costs time here)

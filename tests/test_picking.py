@@ -227,6 +227,24 @@ def test_restart_selection_takes_the_lowest_training_loss_per_seed():
     np.testing.assert_array_equal(restart_keys(jax.random.PRNGKey(0), 2, 1), keys[::3])
 
 
+def test_a_run_config_written_before_a_setting_existed_reads_as_it_ran():
+    """config_from_dict: a picking run's config.json from before ``standardize_latents`` and ``centred_init``
+    existed opens with the values it ran with (none standardised; the plain initialisation, as the presets keep),
+    not the new defaults; an unknown setting is refused."""
+    import dataclasses
+
+    from armfleet.errors import ConfigError
+    from armfleet.meta import TrainConfig
+    from armfleet.picking.experiment import PRESETS, config_dict, config_from_dict
+
+    assert TrainConfig().centred_init and not any(c.train.centred_init for c in PRESETS.values())
+    old = config_dict(PRESETS["paper"])
+    del old["standardize_latents"], old["train"]["centred_init"]
+    assert config_from_dict(old) == dataclasses.replace(PRESETS["paper"], standardize_latents=())
+    with pytest.raises(ConfigError, match="unknown TrainConfig setting"):
+        config_from_dict({**old, "train": {**old["train"], "warmup": 3}})
+
+
 def test_meta_latents_standardise_the_fleet_and_map_every_split_alike():
     """The meta-learners' inputs: the fleet's training latents get mean 0 and spread 1 per component, and the
     evaluation and demonstration latents the same affine map (a scene seen in two splits gets one input); latents

@@ -213,9 +213,9 @@ PRESETS = {
     # machine, back to back: the paper's four 127.8 / 122.0 s, ours and MAML 86.9 s, ours alone 88.1 / 83.7 s, the
     # same digits for ours each time (the grid's two workers train ours and MAML side by side; VERSA and AVI are a
     # third and fourth method program each, about 35 s). A smoke run's baseline rows, one seed of a toy training,
-    # say nothing of the methods; their code runs in the tests (test_reproduce's tiny run has all four). Its one
-    # seed of ours in (b) stalls on the 50-iteration IK's data (8.80 cm, final loss 75; 3 of 8 seeds do): the
-    # initial decoder's hidden units see slivers of the off-centre latents (benchmarks/quick_seeds.py --swap).
+    # say nothing of the methods; their code runs in the tests (test_reproduce's tiny run has all four). With the
+    # plain initialisation its one seed of ours in (b) stalled (8.80 cm, final loss 75; 3 of 8 seeds did); with
+    # the centred one (TrainConfig.centred_init) none of 8 does (benchmarks/quick_seeds.py --variants base,plain).
     "quick": ReproduceConfig(
         data=GenerateConfig(per_platform=24, targets=TargetConfig(count=60)),
         vae=VAEConfig(steps=2000),
