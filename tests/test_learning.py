@@ -632,6 +632,10 @@ def test_the_mean_decoder_input_is_over_each_runs_training_robots_valid_pairs(rn
     for s, row in enumerate(ids):
         pairs = [alpha[r, n] for r in row for n in range(7) if valid[r, n]]
         np.testing.assert_allclose(got[s], np.mean(pairs, axis=0), rtol=1e-12)
+    none = mean_inputs(TaskData(alpha=alpha, tau=np.zeros((5, 7, 98)), valid=np.zeros_like(valid)), ids)
+    np.testing.assert_array_equal(none, 0.0)  # no valid pair: no shift, not NaN
+    with pytest.raises(ConfigError, match="centred_init"):
+        TrainConfig(centred_init="yes")
 
 
 def test_a_chunk_of_steps_gives_the_bits_of_one_call_per_step(tiny_fleet):

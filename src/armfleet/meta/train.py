@@ -77,6 +77,8 @@ class TrainConfig:
             raise ConfigError(f"beta {self.beta} must be a finite number >= 0")
         if not 0 <= self.end_weight < float("inf"):
             raise ConfigError(f"end_weight {self.end_weight} must be a finite number >= 0")
+        if not isinstance(self.centred_init, bool):
+            raise ConfigError(f"centred_init {self.centred_init!r} must be True or False")
         if self.schedule not in SCHEDULES:
             raise ConfigError(f"unknown learning-rate schedule {self.schedule!r}: choose {', '.join(SCHEDULES)}")
         for name in ("max_steps", "min_steps"):
@@ -324,11 +326,11 @@ def init_runs(keys: jax.Array, method: MethodConfig, centre: np.ndarray | None =
 
 def mean_inputs(data: TaskData, train_ids) -> np.ndarray:
     """Each run's mean decoder input (S, 6): alpha over the valid pairs of its training robots (rows of
-    ``train_ids`` (S, n_train)), in float64."""
+    ``train_ids`` (S, n_train)), in float64; 0 for a run without one (its decoders then start as He's)."""
     alpha, valid = np.asarray(data.alpha, np.float64), np.asarray(data.valid, np.float64)
     ids = np.asarray(train_ids)
     w = valid[ids]  # (S, n_train, N)
-    return np.einsum("srn,srni->si", w, alpha[ids]) / w.sum(axis=(1, 2))[:, None]
+    return np.einsum("srn,srni->si", w, alpha[ids]) / np.maximum(w.sum(axis=(1, 2)), 1.0)[:, None]
 
 
 @partial(jax.jit, static_argnames=("cfg", "total"))
