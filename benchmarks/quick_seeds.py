@@ -1,5 +1,6 @@
 """The quick preset's ours in scenarios (a) and (b) with 3 training seeds (the preset itself trains one), under
-protocol variants: is a smoke run's one seed typical? The README's "One slow test fails" paragraph.
+protocol variants: is a smoke run's one seed typical? The README's Development section (the centred
+initialisation, and the stalls it removed).
 
 Variants (comma-separated, each a fresh run directory under --out): ``base`` (the preset as it is), ``plain``
 (the first releases' initialisation, ``TrainConfig.centred_init`` False: the initial decoders' hidden biases 0),
