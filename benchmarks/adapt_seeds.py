@@ -24,19 +24,11 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(Path(os.environ.get("XDG_
                                                        / "armfleet" / "xla"))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 import conftest  # noqa: E402
-from test_adapt import PANDA_HOME, PinArm, modified_panda_urdf  # noqa: E402
+from test_adapt import PANDA_HOME, PinArm, modified_panda_urdf, my_goals, no_adaptation_ends  # noqa: E402
 
 os.rmdir(conftest._OWN_CACHE)  # the session cache conftest made, unused here
 
-import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-
-from armfleet.meta import decode_many  # noqa: E402
-from armfleet.models import denormalize  # noqa: E402
-from armfleet.policy.adapted import load_model  # noqa: E402
-from armfleet.policy.subpolicy import policy_mean  # noqa: E402
-from armfleet.robots import Robot  # noqa: E402
-from armfleet.rollout import features  # noqa: E402
 
 ARMFLEET = str(Path(sys.executable).with_name("armfleet"))
 
@@ -62,22 +54,18 @@ def measure(model_dir: Path, robot_dir: Path, work: Path) -> tuple[float, float]
     """The test's adapted and unadapted mean reach (m), its goals drawn as it draws them (rng seed 0)."""
     rng = np.random.default_rng(0)
     arm = PinArm(robot_dir / "my_panda.urdf")
-    demo_goals = np.array([0.45, 0.0, 0.25]) + rng.uniform(-1, 1, (5, 3)) * [0.08, 0.1, 0.06]
+    demo_goals = my_goals(rng, 5)
     demos = np.stack([conftest.min_jerk_demo(PANDA_HOME, arm.ik(g, PANDA_HOME)) for g in demo_goals])
     np.savez(work / "demos.npz", joints=demos, end_positions=np.stack([arm.fk(d[-1]) for d in demos]))
     cli("adapt", "--model", model_dir, "--robot", robot_dir / "robot.json", "--demos", work / "demos.npz",
         "--out", work / "adapted")
-    goals = np.array([0.45, 0.0, 0.25]) + rng.uniform(-1, 1, (20, 3)) * [0.08, 0.1, 0.06]
+    goals = my_goals(rng, 20)
     np.savetxt(work / "goals.csv", goals, delimiter=",")
     cli("act", "--policy", work / "adapted", "--goals", work / "goals.csv", "--out", work / "traj.npz",
         "--max-error-cm", "50", "--no-refine")
     with np.load(work / "traj.npz") as npz:
         reached = np.stack([arm.fk(q[-1]) for q in npz["joints"]])
-    model, robot = load_model(model_dir), Robot.load(robot_dir / "robot.json")
-    center, half = (jnp.asarray(b, jnp.float32) for b in model.box)
-    alpha = np.asarray(policy_mean(model.policy, features(jnp.asarray(goals, jnp.float32), center, half)))
-    ref_q = denormalize(robot, decode_many(jnp.asarray(model.vae["decoder"])[None], alpha)[0])
-    no_adapt = np.stack([arm.fk(np.clip(q[-1], robot.lower, robot.upper)) for q in ref_q])
+    no_adapt = no_adaptation_ends(model_dir, robot_dir / "robot.json", arm, goals)
     return (float(np.linalg.norm(reached - goals, axis=-1).mean()),
             float(np.linalg.norm(no_adapt - goals, axis=-1).mean()))
 

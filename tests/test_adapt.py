@@ -69,6 +69,29 @@ class PinArm:
         return q
 
 
+def my_goals(rng, n: int) -> np.ndarray:
+    """``n`` goals (n, 3) m drawn uniformly within 8 / 10 / 6 cm of (0.45, 0, 0.25): where this arm is tested."""
+    return np.array([0.45, 0.0, 0.25]) + rng.uniform(-1, 1, (n, 3)) * [0.08, 0.1, 0.06]
+
+
+def no_adaptation_ends(model_dir: Path, robot_json: Path, arm: PinArm, goals) -> np.ndarray:
+    """The no-adaptation reference's tool points (G, 3) m by pinocchio: the model's sub-policy through the
+    reference robot's decoder (its VAE's), executed on this robot (:func:`armfleet.rollout.executed_commands`)."""
+    import jax.numpy as jnp
+
+    from armfleet.meta import decode_many
+    from armfleet.policy.adapted import load_model
+    from armfleet.policy.subpolicy import policy_mean
+    from armfleet.robots import Robot
+    from armfleet.rollout import box_features, executed_commands
+
+    model = load_model(model_dir)
+    alpha = np.asarray(policy_mean(model.policy, box_features(goals, model.box)))
+    executed = executed_commands(Robot.load(robot_json),
+                                 decode_many(jnp.asarray(model.vae["decoder"])[None], alpha)[0])
+    return np.stack([arm.fk(q[-1]) for q in executed])
+
+
 @pytest.fixture(scope="module")
 def my_robot(tmp_path_factory):
     d = tmp_path_factory.mktemp("robot")
@@ -93,7 +116,7 @@ def test_import_matches_pinocchio(my_robot, rng):
 def test_end_to_end_adapt_and_act(trained_model, my_robot, tmp_path, rng):
     arm = PinArm(my_robot / "my_panda.urdf")
     home = PANDA_HOME
-    demo_goals = np.array([0.45, 0.0, 0.25]) + rng.uniform(-1, 1, (5, 3)) * [0.08, 0.1, 0.06]
+    demo_goals = my_goals(rng, 5)
     demos = np.stack([min_jerk_demo(home, arm.ik(g, home)) for g in demo_goals])
     np.savez(tmp_path / "demos.npz", joints=demos, end_positions=np.stack([arm.fk(d[-1]) for d in demos]))
     run = subprocess.run([ARMFLEET, "adapt", "--model", trained_model / "ours", "--robot", my_robot / "robot.json",
@@ -102,7 +125,7 @@ def test_end_to_end_adapt_and_act(trained_model, my_robot, tmp_path, rng):
     assert run.returncode == 0, run.stderr[-2000:]
     summary = json.loads((tmp_path / "adapted" / "summary.json").read_text())
     assert len(summary["per_demo"]) == 5 and summary["end_spread_m"] > 0  # 20 samples of z differ
-    goals = np.array([0.45, 0.0, 0.25]) + rng.uniform(-1, 1, (20, 3)) * [0.08, 0.1, 0.06]
+    goals = my_goals(rng, 20)
     np.savetxt(tmp_path / "goals.csv", goals, delimiter=",")
     # --max-error-cm 50: this test measures the reach itself (with pinocchio), so act must write every goal;
     # --no-refine: the adapted policy's own commands (act's end refinement, tested in test_act, would bend every
@@ -119,20 +142,7 @@ def test_end_to_end_adapt_and_act(trained_model, my_robot, tmp_path, rng):
     np.testing.assert_allclose(reached, predicted, atol=1e-9)  # our FK of the output == pinocchio's
     error = np.linalg.norm(reached - goals, axis=-1)
     # No-adaptation reference: the same sub-policy through the reference robot's decoder, executed on this arm.
-    from armfleet.meta import decode_many
-    from armfleet.models import denormalize
-    from armfleet.policy.adapted import load_model
-    from armfleet.policy.subpolicy import policy_mean
-    from armfleet.rollout import features
-    from armfleet.robots import Robot
-    import jax.numpy as jnp
-
-    model = load_model(trained_model / "ours")
-    robot = Robot.load(my_robot / "robot.json")
-    center, half = (jnp.asarray(b, jnp.float32) for b in model.box)
-    alpha = np.asarray(policy_mean(model.policy, features(jnp.asarray(goals, jnp.float32), center, half)))
-    ref_q = denormalize(robot, decode_many(jnp.asarray(model.vae["decoder"])[None], alpha)[0])
-    no_adapt = np.linalg.norm(np.stack([arm.fk(np.clip(q[-1], robot.lower, robot.upper)) for q in ref_q]) - goals,
+    no_adapt = np.linalg.norm(no_adaptation_ends(trained_model / "ours", my_robot / "robot.json", arm, goals) - goals,
                               axis=-1)
     # Threshold: 6 cm mean and under a third of no-adaptation's error. The workspace box is 20 x 24 x 16 cm; the
     # model is small (40 robots, 1000 epochs at meta-batch 8) and this arm is off the training distribution (a

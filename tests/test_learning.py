@@ -595,7 +595,7 @@ def test_every_methods_initial_decoder_is_centred_on_the_mean_input_and_nothing_
     (ours/AVI/blr: the hypernetwork's output bias; MAML: phi_0; VERSA: the decoder of [alpha, z], z's mean 0) to
     -mean W1, so every hidden pre-activation alpha W1 + b1 is 0 at the mean input; every other number keeps its
     bits. Each run gets its own mean."""
-    from armfleet.meta.methods import REGISTRY
+    from armfleet.meta.methods import REGISTRY, Z_DIM
     from armfleet.meta.train import init_runs
     from armfleet.models.decoder import ALPHA_DIM, HIDDEN, n_params, unflatten
 
@@ -611,7 +611,7 @@ def test_every_methods_initial_decoder_is_centred_on_the_mean_input_and_nothing_
         assert len(moved) == 1, method  # one decoder vector, per run
         before, after = (np.asarray(x) for x in moved[0])
         assert after.dtype == before.dtype == np.float32 and after.shape == before.shape, method
-        in_dim = next(d for d in (ALPHA_DIM, ALPHA_DIM + 2) if n_params(d) == before.shape[-1])
+        in_dim = next(d for d in (ALPHA_DIM, ALPHA_DIM + Z_DIM) if n_params(d) == before.shape[-1])
         lo, hi = in_dim * HIDDEN, (in_dim + 1) * HIDDEN  # b1's place in the flat vector
         np.testing.assert_array_equal(np.delete(after, np.s_[lo:hi], axis=-1),
                                       np.delete(before, np.s_[lo:hi], axis=-1))
