@@ -123,19 +123,31 @@ LONGEST_FIRST = ("test_reproduce.py::test_tiny_preset_end_to_end_after_an_interr
                  "process", "test_picking.py::test_tiny_picking_run_end_to_end")
 
 
+#: the fixtures that are costly to build (a CLI-trained model, a fleet with its VAE, a Ray cluster), each with
+#: the xdist group of the tests that use it: those tests run in one worker, so that each is built once (spread over
+#: both workers, the tiny fleet and the cluster were built twice, measured: 14 s and 7 s of set-up in the second
+#: worker), and the programs their tests share are traced and compiled in one process
+SHARED_FIXTURES = ("trained_model", "tiny_fleet", "cluster")
+
+
 def pytest_collection_modifyitems(config, items):
-    """Under pytest-xdist (``-n 2 --dist loadgroup``), every test of the shared CLI-trained model runs in one
-    worker, so that the session fixture is built once. (Grouping the pipeline tests of test_ray and test_reproduce
+    """Under pytest-xdist (``-n 2 --dist loadgroup``), every test of a :data:`SHARED_FIXTURES` fixture runs in one
+    worker, so that the fixture is built once. (Grouping the pipeline tests of test_ray and test_reproduce
     in the other worker as well was slower, measured: 611 s against 521 s.) The :data:`LONGEST_FIRST` tests go to
-    the front (none of them uses a module-scoped fixture, so no module's fixtures are built twice), then that
-    group, so that it does not start last (measured: 521 s against 562 s with it in collection order in this
-    venv, but 552 against 558 s in .ci/run's fresh one: inside the noise)."""
+    the front (none of them uses a module-scoped fixture, so no module's fixtures are built twice), then the
+    groups, largest first, so that no long group starts last (measured: 521 s against 562 s with the trained
+    model's in collection order in this venv, but 552 against 558 s in .ci/run's fresh one: inside the noise)."""
     for item in items:
-        if "trained_model" in getattr(item, "fixturenames", ()):
-            item.add_marker(pytest.mark.xdist_group("trained_model"))
-    # stable: the rest keep their order; the shared model's group next, so that no long group starts last
-    items.sort(key=lambda item: (not item.nodeid.endswith(LONGEST_FIRST),
-                                 "trained_model" not in getattr(item, "fixturenames", ())))
+        used = getattr(item, "fixturenames", ())
+        if group := next((f for f in SHARED_FIXTURES if f in used), None):
+            item.add_marker(pytest.mark.xdist_group(group))
+
+    def rank(item):
+        used = getattr(item, "fixturenames", ())
+        group = next((i for i, f in enumerate(SHARED_FIXTURES) if f in used), len(SHARED_FIXTURES))
+        return not item.nodeid.endswith(LONGEST_FIRST), group
+
+    items.sort(key=rank)  # stable: within a rank the tests keep their order
 
 
 def pytest_unconfigure(config):

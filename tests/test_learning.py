@@ -14,7 +14,7 @@ from armfleet.errors import ConfigError, FileFormatError
 from armfleet.meta import METHODS, MethodConfig, Support, TrainConfig, adapt_samples, init, meta_train, meta_train_runs
 from armfleet.meta import OracleConfig, best_sample, predict, task_loss, train_oracle
 from armfleet.models import N_PARAMS, decode, init_decoder, train_vae, trajectory_loss
-from armfleet.policy import PolicyConfig, train_em
+from armfleet.policy import PolicyConfig, init_policy, train_em
 from armfleet.policy.reference import reference_data
 
 
@@ -170,9 +170,14 @@ def test_em_raises_the_mean_reward(tiny_fleet):
     _, ref, vae, _ = tiny_fleet
     rewards = []
     box = (np.array(TargetConfig().center), np.array(TargetConfig().half_extents))
-    train_em(vae["decoder"], ref.robot, box, key=jax.random.PRNGKey(0), cfg=PolicyConfig(iterations=60),
-             log=lambda m: rewards.append(m["mean_reward_m"]))
+    policy = train_em(vae["decoder"], ref.robot, box, key=jax.random.PRNGKey(0), cfg=PolicyConfig(iterations=60),
+                      log=lambda m: rewards.append(m["mean_reward_m"]))
     assert np.mean(rewards[-10:]) > np.mean(rewards[:10]) + 0.02
+    # an iteration returns the policy with the types it was given (no weakly typed start): every iteration's
+    # inputs are the first's, so its program compiles once (a weak log_std made it compile three times)
+    start = init_policy(jax.random.PRNGKey(0))
+    assert jax.tree_util.tree_map(jax.typeof, policy) == jax.tree_util.tree_map(jax.typeof, start)
+    assert not any(jax.typeof(x).weak_type for x in jax.tree_util.tree_leaves(start))
 
 
 def test_checkpoint_roundtrip_and_errors(tmp_path):
@@ -206,7 +211,7 @@ def test_blr_posterior_is_ridge_regression_toward_the_prior(x64):
 
     support = _support(jax.random.PRNGKey(11))
     phi = init_decoder(jax.random.PRNGKey(12)).astype(jnp.float64)
-    log_ratio = jnp.asarray(0.3)
+    log_ratio = jnp.asarray(0.3, jnp.float64)  # not weak: the jitted loss below compiles once
     theta, gram = blr_posterior(phi, support, log_ratio)
     w1, b1, w2, b2 = (np.asarray(a) for a in unflatten(phi))
     h = np.concatenate([np.maximum(np.asarray(support.alpha) @ w1 + b1, 0), np.ones((5, 1))], axis=1)

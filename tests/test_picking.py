@@ -171,6 +171,15 @@ def test_the_unadapted_motion_fails_on_a_longer_gripper():
     np.testing.assert_allclose(picking_robot(-0.01).fk(commands[:, -1])[:, 2] - grasps[:, 2], 0.01, atol=1e-3)
 
 
+def test_the_cnn_starts_with_no_weakly_typed_parameter():
+    """A weakly typed start (log_std from a Python float) made the CNN's jitted training step, and EM's after it,
+    compile three times: the first update returns the leaf strongly typed, then Adam's moments follow."""
+    from armfleet.picking.cnn import init_cnn
+
+    leaves = jax.tree_util.tree_leaves(init_cnn(jax.random.PRNGKey(0)))
+    assert leaves and not any(jax.typeof(x).weak_type for x in leaves)
+
+
 def test_images_are_deterministic_for_a_seed():
     robot = picking_robot(0.0)
     a = render_scenes(robot, sample_scenes(jax.random.PRNGKey(3), 3))

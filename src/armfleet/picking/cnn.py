@@ -61,7 +61,7 @@ def init_cnn(key: jax.Array) -> dict:
     for k, (a, b) in zip(keys[len(CHANNELS):], zip(DENSE[:-1], DENSE[1:])):
         dense.append({"w": normal(k, (a, b)) * np.sqrt(2.0 / a), "b": jnp.zeros(b)})
     dense[-1]["w"] = dense[-1]["w"] * 0.1
-    return {"convs": convs, "dense": dense, "log_std": jnp.full(ALPHA_DIM, -2.0),
+    return {"convs": convs, "dense": dense, "log_std": jnp.full(ALPHA_DIM, -2.0, jnp.float32),
             "out_mean": jnp.zeros(ALPHA_DIM), "out_std": jnp.ones(ALPHA_DIM)}
 
 
@@ -145,5 +145,6 @@ def train_supervised(images, alphas, *, key: jax.Array, cfg: CNNConfig = CNNConf
             total += float(loss)
         if log is not None:
             log({"epoch": epoch, "loss": total / per_epoch})
-    params["log_std"] = jnp.full(ALPHA_DIM, cfg.start_log_std)
+    # float32, not weakly typed (as init_cnn's): EM's jitted step then compiles once, not three times
+    params["log_std"] = jnp.full(ALPHA_DIM, cfg.start_log_std, jnp.float32)
     return params

@@ -17,7 +17,9 @@ from armfleet.rollout import box_features
 
 
 def init_policy(key: jax.Array, goal_dim: int = 3, hidden: tuple[int, ...] = (16, 16)) -> dict:
-    return {"mean": init_mlp(key, (goal_dim, *hidden, ALPHA_DIM)), "log_std": jnp.full(ALPHA_DIM, -0.5)}
+    # log_std float32, not weakly typed: a weak start made EM's jitted iteration compile three times (the first
+    # update returns it strongly typed, then Adam's moments follow), the same program each time
+    return {"mean": init_mlp(key, (goal_dim, *hidden, ALPHA_DIM)), "log_std": jnp.full(ALPHA_DIM, -0.5, jnp.float32)}
 
 
 def policy_mean(params: dict, feats: jax.Array) -> jax.Array:
