@@ -125,8 +125,8 @@ LONGEST_FIRST = ("test_reproduce.py::test_tiny_preset_end_to_end_after_an_interr
 
 #: the fixtures that are costly to build (a CLI-trained model, a fleet with its VAE, a Ray cluster), each with
 #: the xdist group of the tests that use it: those tests run in one worker, so that each is built once (spread over
-#: both workers, the tiny fleet and the cluster were built twice, measured: 14 s and 7 s of set-up in the second
-#: worker), and the programs their tests share are traced and compiled in one process
+#: both workers, the tiny fleet and the cluster were built twice, measured: 9.5-14 s and 6-7.5 s of set-up each
+#: time), and the programs their tests share are traced and compiled in one process; largest group first
 SHARED_FIXTURES = ("trained_model", "tiny_fleet", "cluster")
 
 
@@ -135,7 +135,7 @@ def pytest_collection_modifyitems(config, items):
     worker, so that the fixture is built once. (Grouping the pipeline tests of test_ray and test_reproduce
     in the other worker as well was slower, measured: 611 s against 521 s.) The :data:`LONGEST_FIRST` tests go to
     the front (none of them uses a module-scoped fixture, so no module's fixtures are built twice), then the
-    groups, largest first, so that no long group starts last (measured: 521 s against 562 s with the trained
+    groups in that order, so that no long group starts last (measured: 521 s against 562 s with the trained
     model's in collection order in this venv, but 552 against 558 s in .ci/run's fresh one: inside the noise)."""
     for item in items:
         used = getattr(item, "fixturenames", ())

@@ -172,8 +172,9 @@ def test_the_unadapted_motion_fails_on_a_longer_gripper():
 
 
 def test_the_cnn_starts_with_no_weakly_typed_parameter():
-    """A weakly typed start (log_std from a Python float) made the CNN's jitted training step, and EM's after it,
-    compile three times: the first update returns the leaf strongly typed, then Adam's moments follow."""
+    """init_cnn's leaves are strongly typed: a weak log_std (from a Python float) made the CNN's jitted training
+    step compile three times, the first update returning the leaf strongly typed, then Adam's moments following.
+    (train_supervised's EM start is set float32 likewise; it is not run here.)"""
     from armfleet.picking.cnn import init_cnn
 
     leaves = jax.tree_util.tree_leaves(init_cnn(jax.random.PRNGKey(0)))
