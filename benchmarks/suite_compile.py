@@ -105,6 +105,11 @@ EVENTS = {"tracing": "/jax/core/compile/jaxpr_trace_duration",
           "cache loads": "/jax/compilation_cache/cache_retrieval_time_sec"}
 
 
+def test_command() -> list[str]:
+    """The README's test command, quiet, in this interpreter (extra pytest arguments go after it)."""
+    return [sys.executable, "-m", "pytest", "-m", "not slow", "-n", "2", "--dist", "loadgroup", "-q"]
+
+
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--top", type=int, default=15, help="tests and programs to list")
@@ -118,8 +123,7 @@ def main():
     env = {**os.environ, "ARMFLEET_SUITE_PROFILE": str(tmp / "profile"), "XDG_CACHE_HOME": str(tmp / "cache"),
            "PYTHONPATH": os.pathsep.join(filter(None, [str(tmp / "shim"), os.environ.get("PYTHONPATH")]))}
     env.pop("JAX_COMPILATION_CACHE_DIR", None)  # the suite's own per-session cache (tests/conftest.py)
-    cmd = [sys.executable, "-m", "pytest", "-m", "not slow", "-n", "2", "--dist", "loadgroup", "-q",
-           *args.pytest_args]
+    cmd = [*test_command(), *args.pytest_args]
     t, c0 = time.perf_counter(), os.times()
     with open(tmp / "pytest.log", "w") as log:
         rc = subprocess.run(cmd, env=env, stdout=log, stderr=subprocess.STDOUT,

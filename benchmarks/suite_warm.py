@@ -20,6 +20,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from suite_compile import test_command  # this directory: the script's own, first on sys.path
+
 
 def main():
     parser = argparse.ArgumentParser()
@@ -27,8 +29,7 @@ def main():
     args = parser.parse_args()
     cache = tempfile.mkdtemp(prefix="armfleet-suite-warm-")
     env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": cache}
-    cmd = [sys.executable, "-m", "pytest", "-m", "not slow", "-n", "2", "--dist", "loadgroup", "-q",
-           "-p", "no:cacheprovider", *args.pytest_args]
+    cmd = [*test_command(), "-p", "no:cacheprovider", *args.pytest_args]
     walls = {}
     for run in ("cold", "warm"):
         t = time.perf_counter()

@@ -137,17 +137,14 @@ def pytest_collection_modifyitems(config, items):
     the front (none of them uses a module-scoped fixture, so no module's fixtures are built twice), then the
     groups in that order, so that no long group starts last (measured: 521 s against 562 s with the trained
     model's in collection order in this venv, but 552 against 558 s in .ci/run's fresh one: inside the noise)."""
+    group = {}  # item -> the index in SHARED_FIXTURES of its group; len(SHARED_FIXTURES) for none
     for item in items:
         used = getattr(item, "fixturenames", ())
-        if group := next((f for f in SHARED_FIXTURES if f in used), None):
-            item.add_marker(pytest.mark.xdist_group(group))
-
-    def rank(item):
-        used = getattr(item, "fixturenames", ())
-        group = next((i for i, f in enumerate(SHARED_FIXTURES) if f in used), len(SHARED_FIXTURES))
-        return not item.nodeid.endswith(LONGEST_FIRST), group
-
-    items.sort(key=rank)  # stable: within a rank the tests keep their order
+        group[item] = next((i for i, f in enumerate(SHARED_FIXTURES) if f in used), len(SHARED_FIXTURES))
+        if group[item] < len(SHARED_FIXTURES):
+            item.add_marker(pytest.mark.xdist_group(SHARED_FIXTURES[group[item]]))
+    # stable: within a rank the tests keep their order
+    items.sort(key=lambda item: (not item.nodeid.endswith(LONGEST_FIRST), group[item]))
 
 
 def pytest_unconfigure(config):
