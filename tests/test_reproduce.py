@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import assert_blr_reuses_ours, sigkill_when
+from conftest import sigkill_when
 
 from armfleet.eval import mean_ci95, novel_robots, splits
 from armfleet.robots import make_fleet
@@ -111,9 +111,11 @@ def test_tiny_preset_end_to_end_after_an_interruption_and_its_units_equal_in_thi
 
 
 def _grid_in_this_process_equals_worker_processes(out: Path, local: Path):
-    """Scenario (b) again, in this process, with ours and blr and 2 training seeds, on a copy of the CLI run's
-    data, VAE and sub-policy (the CLI ran its grid in worker processes, its default executor): every unit the two
-    share gives the same results, bit for bit, and blr's units reuse ours' training."""
+    """Scenario (b) again, in this process, with ours and 2 training seeds, on a copy of the CLI run's data, VAE
+    and sub-policy (the CLI ran its grid in worker processes, its default executor): every unit the two share
+    gives the same results, bit for bit. (blr beside ours, whose units reuse ours' training, is the slow grid
+    test's, test_ray.py, through Ray and worker processes against this process: here its compiled adaptation,
+    calibration and end-noise programs alone were 36 s of compile CPU, measured with benchmarks/suite_compile.py.)"""
     from armfleet.cli.reproduce import Reproduce
     from armfleet.eval.reproduce import reproduce
 
@@ -123,17 +125,16 @@ def _grid_in_this_process_equals_worker_processes(out: Path, local: Path):
     marker = json.loads((out / "armfleet-output.json").read_text())
     (local / "armfleet-output.json").write_text(json.dumps({**marker, "complete": False}))
     cli = Reproduce(out=out, **TINY_OPTIONS).config()
-    cfg = dataclasses.replace(cli, methods=("ours", "blr"), scenarios=("b",), seeds=2, ablation=())
+    cfg = dataclasses.replace(cli, methods=("ours",), scenarios=("b",), seeds=2, ablation=())
     logs = []
     results = reproduce(local, cfg, preset="quick", log=logs.append)
     assert "dataset: done, skipped" in logs  # the copied stages were taken, not redone
     assert not [m for m in logs if m.startswith(("training the reference VAE", "training the sub-policy"))]
-    assert_blr_reuses_ours(local, logs)
     for unit in ("b/ours/seed-0", "baselines", "calibrated_ik"):
         mine, theirs = (json.loads((d / "units" / unit / "eval.json").read_text()) for d in (local, out))
         assert mine == theirs, unit
     cli_b = json.loads((out / "results.json").read_text())["scenarios"]["b"]["methods"]
     for method in ("no_adapt", "oracle", "calibrated_ik"):
         assert results["scenarios"]["b"]["methods"][method] == cli_b[method], method
-    assert (local / "models" / "b-blr" / "config.json").exists()
+    assert (local / "models" / "b-ours" / "config.json").exists()
     assert len(results["scenarios"]["b"]["methods"]["ours"]["seeds"]["mean_cm"]) == 2
