@@ -458,11 +458,18 @@ def meta_train_runs(method: MethodConfig, cfg: TrainConfig, data: TaskData, trai
     ``resume.every`` epochs and an earlier saved state is continued. ``trained``: the params (S, ...) of this
     very training already done as ``REGISTRY[method.method].trained_as`` (the same config, data, ids and keys):
     the training is skipped, this method's own parameters take their initial values (constant during
-    meta-training) and are calibrated as after a training; the result is the same bits.
+    meta-training) and are calibrated as after a training; the result is the same bits. Without ``trained``,
+    such a method trains as that method does, through its step program (so the two compile one program), and
+    is then calibrated: the same bits as a step program of its own gave (compared when it changed, every
+    leaf); ``resume`` keeps that method's training state.
     """
     train_ids = np.asarray(train_ids)
+    base = REGISTRY[method.method].trained_as
+    if trained is None and base is not None:
+        trained = meta_train_runs(dataclasses.replace(method, method=base), cfg, data, train_ids, keys=keys,
+                                  log=log, resume=resume)
     if trained is not None:
-        if REGISTRY[method.method].trained_as is None:
+        if base is None:
             raise ConfigError(f"method {method.method!r} is not trained as another method: it trains itself")
         k_init = jax.vmap(lambda k: jax.random.split(k)[0])(keys)
         own = {n: v for n, v in init_runs(k_init, method).items() if n not in trained}
