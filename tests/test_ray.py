@@ -155,7 +155,8 @@ def grid_equals_local(tmp_path, methods, executors):
 def test_tiny_reproduce_grid_through_ray_and_processes_equals_local(cluster, tmp_path):
     # ours, MAML and blr in (b) through Ray and worker processes against this process (the Ray workers' programs
     # are cached by the local run); the default suite checks the worker processes' grid units against this
-    # process on test_reproduce's tiny run (slow: 500 s of a 20-minute suite on a 2-core machine, measured)
+    # process on test_reproduce's tiny run, with ours alone: blr's units reusing ours' training in a reproduce run
+    # are checked here only (slow: 500 s of a 20-minute suite on a 2-core machine, measured)
     grid_equals_local(tmp_path, ("ours", "maml", "blr"),
                        {"ray": cluster, "processes": make_executor(ExecutorConfig(name="processes", workers=2))})
 
