@@ -71,7 +71,7 @@ def main():
                         rc=side["proc"].returncode)
             side["log"].close()
     for name, side in sides.items():
-        summary = (tmp / f"{name}.log").read_text().strip().splitlines()[-1]
+        summary = ((tmp / f"{name}.log").read_text().strip().splitlines() or ["(pytest printed nothing)"])[-1]
         print(f"{name} {side['commit']}: rc {side['rc']}, {side['wall']:.1f} s wall, {side['cpu']:.1f} s CPU "
               f"(user + sys of its processes), {summary}")
     base, new = sides["base"], sides["head"]
