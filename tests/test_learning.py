@@ -158,12 +158,15 @@ def test_blr_meta_trains_as_ours_then_fits_only_its_ratio_and_noise(tiny_fleet):
     assert float(blr["log_ratio"]) != 0.0 and not np.allclose(np.asarray(blr["log_noise"]), -4.0)
     fdata = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), data)
     n_query = query_size(tcfg, fdata)
-    keys = jax.random.split(jax.random.PRNGKey(7), 8)  # draws the calibration never saw
-    loss = jax.jit(lambda p, k: _loss(p, k, fdata, jnp.asarray(ids), None, None, cfg, tcfg, n_query,
-                                      calibrating=True))  # the unpadded draw, jax.random.choice
-    before = np.mean([float(loss(start, k)) for k in keys])
-    after = np.mean([float(loss(blr, k)) for k in keys])
-    assert after < before
+    # 64 meta-batches the calibration never saw: one batch's loss moves by more than the calibration's gain (the
+    # paired difference's spread was 5-10 against a mean gain of 2-5, measured on two key sets), so 8 batches
+    # could show either sign by chance (a CPU whose float bits differ gave +0.28 on 8 and -5.3 +- 1.3 on 64)
+    keys = jax.random.split(jax.random.PRNGKey(7), 64)
+    loss = jax.jit(jax.vmap(lambda p, k: _loss(p, k, fdata, jnp.asarray(ids), None, None, cfg, tcfg, n_query,
+                                               calibrating=True), in_axes=(None, 0)))  # the unpadded draw
+    before, after = np.asarray(loss(start, keys), np.float64), np.asarray(loss(blr, keys), np.float64)
+    gain = before - after
+    assert gain.mean() > 2 * gain.std(ddof=1) / np.sqrt(len(gain)), (gain.mean(), gain.std(ddof=1))
 
 
 def test_em_raises_the_mean_reward(tiny_fleet):
