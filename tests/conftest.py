@@ -53,6 +53,34 @@ def run_cli(*args, ok: bool = True):
     return run
 
 
+def cli_in_process(*args, cwd=None) -> subprocess.CompletedProcess:
+    """``armfleet ARGS`` run by :func:`armfleet.cli.main.main` in this process, as the script runs it: its exit
+    code (a ``SystemExit``'s, for tyro's ``--help`` and parse errors) and what it printed to stdout and stderr,
+    as a :class:`subprocess.CompletedProcess`; ``cwd`` the directory it runs in. For the tests of a command's
+    refusals, messages and files; every flow a user runs is tested through the installed script (:func:`run_cli`),
+    which is where each ``armfleet`` process's start-up lives (importing JAX and the CLI: 1.6-2.3 s of CPU each on
+    2 cores, measured with benchmarks/suite_compile.py, against a few milliseconds here). An exception that the
+    command does not turn into its one-line error propagates and fails the test, as a traceback would."""
+    import contextlib
+    import io
+
+    from armfleet.cli.main import main
+
+    argv = [str(a) for a in args]
+    # UTF-8 text streams, as a pipe's are here (rich and tyro draw ASCII boxes on a stream of unknown encoding)
+    out, err = (io.TextIOWrapper(io.BytesIO(), encoding="utf-8", write_through=True) for _ in range(2))
+    with contextlib.ExitStack() as stack:
+        if cwd is not None:
+            stack.enter_context(contextlib.chdir(cwd))
+        stack.enter_context(contextlib.redirect_stdout(out))
+        stack.enter_context(contextlib.redirect_stderr(err))
+        try:
+            code = main(argv)
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    return subprocess.CompletedProcess(["armfleet", *argv], code, *(s.buffer.getvalue().decode() for s in (out, err)))
+
+
 def sigkill_when(proc: subprocess.Popen, path: Path, *, seconds: float = 300, poll: float = 0.02) -> bool:
     """SIGKILL ``proc`` as soon as ``path`` exists; False if it never appeared (the process ended or timed out)."""
     deadline = time.time() + seconds

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import min_jerk_demo
+from conftest import cli_in_process, min_jerk_demo
 
 from armfleet.errors import ConfigError, FileFormatError, NonFiniteError, ShapeError, UnitsError
 from armfleet.robots import load
@@ -168,6 +168,11 @@ def _cli(*args):
     return subprocess.run([ARMFLEET, *map(str, args)], capture_output=True, text=True)
 
 
+#: the refusals, messages and files of robots import, adapt and act, checked through the CLI's main in this process
+#: (conftest.cli_in_process); the flows a user runs go through the installed script (_cli and the fixtures)
+_main = cli_in_process
+
+
 def _one_line_error(run, needle):
     assert run.returncode == 2, run.stderr[-1500:]
     last = run.stderr.strip().splitlines()[-1]
@@ -182,14 +187,14 @@ def test_bad_urdfs(tmp_path):
                                                           'name="panda_joint3" type="prismatic"'))
     (tmp_path / "broken.urdf").write_text(text[:200])
     out = tmp_path / "r.json"
-    _one_line_error(_cli("robots", "import", tmp_path / "prismatic.urdf", "--base-link", "panda_link0", "--tip-link",
-                         "tool", "--out", out), "prismatic")
-    _one_line_error(_cli("robots", "import", tmp_path / "ok.urdf", "--base-link", "panda_link0", "--tip-link",
-                         "panda_link6", "--out", out), "6 actuated joints")
-    _one_line_error(_cli("robots", "import", tmp_path / "ok.urdf", "--base-link", "panda_link0", "--tip-link",
-                         "hand", "--out", out), "'hand'")
-    _one_line_error(_cli("robots", "import", tmp_path / "broken.urdf", "--base-link", "panda_link0", "--tip-link",
-                         "tool", "--out", out), "cannot read URDF")
+    _one_line_error(_main("robots", "import", tmp_path / "prismatic.urdf", "--base-link", "panda_link0", "--tip-link",
+                          "tool", "--out", out), "prismatic")
+    _one_line_error(_main("robots", "import", tmp_path / "ok.urdf", "--base-link", "panda_link0", "--tip-link",
+                          "panda_link6", "--out", out), "6 actuated joints")
+    _one_line_error(_main("robots", "import", tmp_path / "ok.urdf", "--base-link", "panda_link0", "--tip-link",
+                          "hand", "--out", out), "'hand'")
+    _one_line_error(_main("robots", "import", tmp_path / "broken.urdf", "--base-link", "panda_link0", "--tip-link",
+                          "tool", "--out", out), "cannot read URDF")
     assert not out.exists()
 
 
@@ -238,26 +243,26 @@ def test_bad_inputs_to_adapt_and_act(trained_model, my_robot, tmp_path):
 
     robot = Robot.load(my_robot / "robot.json")
     np.savez(tmp_path / "deg.npz", joints=np.rad2deg(np.stack([min_jerk_demo(robot.home, robot.home + 0.2)] * 5)))
-    _one_line_error(_cli("adapt", "--model", trained_model / "ours", "--robot", my_robot / "robot.json", "--demos",
-                         tmp_path / "deg.npz", "--out", tmp_path / "a"), "radians")
+    _one_line_error(_main("adapt", "--model", trained_model / "ours", "--robot", my_robot / "robot.json", "--demos",
+                          tmp_path / "deg.npz", "--out", tmp_path / "a"), "radians")
     (tmp_path / "v9").mkdir()
     (tmp_path / "v9" / "config.json").write_text('{"format": "armfleet-checkpoint", "format_version": 9}')
     arm = PinArm(my_robot / "my_panda.urdf")
     goals = np.array([[0.40, -0.08, 0.20], [0.52, 0.1, 0.3], [0.45, 0.0, 0.22], [0.38, 0.1, 0.28], [0.5, -0.1, 0.2]])
     np.savez(tmp_path / "ok.npz", joints=np.stack([min_jerk_demo(robot.home, arm.ik(g, robot.home)) for g in goals]))
-    _one_line_error(_cli("adapt", "--model", tmp_path / "v9", "--robot", my_robot / "robot.json", "--demos",
-                         tmp_path / "ok.npz", "--out", tmp_path / "a"), "version 9")
+    _one_line_error(_main("adapt", "--model", tmp_path / "v9", "--robot", my_robot / "robot.json", "--demos",
+                          tmp_path / "ok.npz", "--out", tmp_path / "a"), "version 9")
     assert not (tmp_path / "a").exists()
-    run = _cli("adapt", "--model", trained_model / "ours", "--robot", my_robot / "robot.json", "--demos",
-               tmp_path / "ok.npz", "--out", tmp_path / "a")
+    run = _main("adapt", "--model", trained_model / "ours", "--robot", my_robot / "robot.json", "--demos",
+                tmp_path / "ok.npz", "--out", tmp_path / "a")
     assert run.returncode == 0, run.stderr[-1500:]
-    run = _cli("act", "--policy", tmp_path / "a", "--goals", "2.0,0,0.3", "--out", tmp_path / "t.npz")
+    run = _main("act", "--policy", tmp_path / "a", "--goals", "2.0,0,0.3", "--out", tmp_path / "t.npz")
     _one_line_error(run, "1 of 1 goals refused")
     assert "refused goal 0 [2, 0, 0.3]: out of reach" in run.stderr
-    _one_line_error(_cli("act", "--policy", tmp_path / "a", "--goals", "nan,0,0.3", "--out", tmp_path / "t.npz"),
-                    "NaN")
-    run = _cli("act", "--policy", tmp_path / "a", "--goals", "0.52,0.1,0.2", "--duration", "0.05", "--out",
-               tmp_path / "t.npz")
+    _one_line_error(_main("act", "--policy", tmp_path / "a", "--goals", "nan,0,0.3", "--out", tmp_path / "t.npz"),
+                     "NaN")
+    run = _main("act", "--policy", tmp_path / "a", "--goals", "0.52,0.1,0.2", "--duration", "0.05", "--out",
+                tmp_path / "t.npz")
     _one_line_error(run, "1 of 1 goals refused")
     assert "velocity limit" in run.stderr
     assert not (tmp_path / "t.npz").exists()
@@ -300,8 +305,8 @@ def test_cross_validation_with_fewer_demonstrations(trained_model, my_robot, tmp
     for k in (3, 1):
         ends = np.stack([arm.fk(d[-1]) for d in demos[:k]])
         np.savez(tmp_path / f"demos{k}.npz", joints=demos[:k], end_positions=ends)
-        run = _cli("adapt", "--model", trained_model / "ours", "--robot", my_robot / "robot.json", "--demos",
-                   tmp_path / f"demos{k}.npz", "--out", tmp_path / f"adapted{k}")
+        run = _main("adapt", "--model", trained_model / "ours", "--robot", my_robot / "robot.json", "--demos",
+                    tmp_path / f"demos{k}.npz", "--out", tmp_path / f"adapted{k}")
         assert run.returncode == 0, run.stderr[-1500:]
         summary = json.loads((tmp_path / f"adapted{k}" / "summary.json").read_text())
         misses = [d.get("cv_end_error_m") for d in summary["per_demo"]]

@@ -1,12 +1,12 @@
 """Every option of every subcommand explains itself; required options are required by the parser."""
 
-import os
 import re
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from conftest import cli_in_process
 
 from armfleet.cli.main import COMMANDS, ROBOTS
 
@@ -32,9 +32,10 @@ def option_blocks(help_text: str) -> dict[str, str]:
 
 
 @pytest.mark.parametrize("sub", SUBCOMMANDS, ids=" ".join)
-def test_every_option_has_a_description(sub):
-    run = subprocess.run([ARMFLEET, *sub, "--help"], capture_output=True, text=True,
-                         env={**os.environ, "COLUMNS": "250"})
+def test_every_option_has_a_description(sub, monkeypatch):
+    # in this process (the parser is the installed script's: test_required_options_are_required runs that)
+    monkeypatch.setenv("COLUMNS", "250")
+    run = cli_in_process(*sub, "--help")
     assert run.returncode == 0, run.stderr
     blocks = option_blocks(run.stdout)
     assert blocks, run.stdout
@@ -54,9 +55,9 @@ def test_required_options_are_required():
     assert run.returncode != 0 and "--base-link" in run.stderr
 
 
-def test_presets_say_their_size_and_time():
-    run = subprocess.run([ARMFLEET, "reproduce", "--help"], capture_output=True, text=True,
-                         env={**os.environ, "COLUMNS": "250"})
+def test_presets_say_their_size_and_time(monkeypatch):
+    monkeypatch.setenv("COLUMNS", "250")
+    run = cli_in_process("reproduce", "--help")
     text = " ".join(run.stdout.split())
     assert re.search(r"quick: .*robots.*min", text) and re.search(r"paper: .*400 robots.*min", text)
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import cli_in_process
 
 from armfleet.data import load_dataset
 from armfleet.errors import FileFormatError
@@ -86,8 +87,7 @@ def test_cli_generate_and_its_errors(tmp_path):
     ds = load_dataset(out)
     assert ds.trajectories.shape == (4, 10, 14, 7)
     assert np.ptp(ds.targets[:, 2]) == 0  # planar variant
-    bad = subprocess.run([ARMFLEET, "generate", "--out", str(tmp_path / "x"), "--platforms", "yumi,kuka"],
-                         capture_output=True, text=True)
+    bad = cli_in_process("generate", "--out", tmp_path / "x", "--platforms", "yumi,kuka")
     assert bad.returncode == 2
     assert bad.stderr.strip().splitlines()[-1].startswith("error: unknown platform 'kuka'")
     assert "Traceback" not in bad.stderr and not (tmp_path / "x").exists()

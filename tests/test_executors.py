@@ -11,7 +11,7 @@ import sys
 import time
 
 import pytest
-from conftest import run_cli
+from conftest import cli_in_process
 
 from armfleet.errors import ConfigError, ExecutorError
 from armfleet.executors import WORKER_ENV, ExecutorConfig, make_executor
@@ -99,7 +99,7 @@ def test_workers_is_an_option_of_processes_and_ray_only(tmp_path):
     with pytest.raises(ConfigError, match="--workers 0 must be at least 1"):
         ExecutorConfig(name="processes", workers=0)
     # generate runs in this process unless told otherwise: --workers alone is refused, not ignored
-    run = run_cli("generate", "--out", tmp_path / "data", "--workers", "2", ok=False)
+    run = cli_in_process("generate", "--out", tmp_path / "data", "--workers", "2")
     assert run.returncode == 2 and "Traceback" not in run.stderr
     assert run.stderr.strip().splitlines() == ["error: --workers 2 needs --executor processes or ray (local runs "
                                                "every unit in this process)"]

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import cli_in_process
 
 from armfleet.errors import OutputError
 from armfleet.io import (MARKER, atomic_directory, atomic_write_bytes, claim_directory, directory_refusal,
@@ -166,10 +167,6 @@ def test_resumable_outputs(tmp_path):
         start_resumable(tmp_path / "user", "reproduce-run", overwrite=True)
 
 
-def cli(*args, cwd=None):
-    return subprocess.run([ARMFLEET, *map(str, args)], capture_output=True, text=True, cwd=cwd)
-
-
 GEN = ["--platforms", "panda", "--per-platform", "2", "--targets", "6"]
 
 
@@ -182,7 +179,7 @@ def test_generate_never_deletes_a_users_directory(tmp_path):
     before = snapshot(tmp_path)
     for args in ([*GEN, "--out", user], [*GEN, "--out", user, "--overwrite"], [*GEN, "--out", "."],
                  [*GEN, "--out", user / "thesis.txt"]):
-        run = cli("generate", *args, cwd=user)
+        run = cli_in_process("generate", *args, cwd=user)
         assert run.returncode == 2, run.stderr
         assert run.stderr.strip().splitlines()[-1].startswith("error: --out")
         assert "Traceback" not in run.stderr

@@ -23,7 +23,7 @@ from armfleet.picking import (
 from armfleet.picking.robot import FINGER_LENGTH, FINGER_ORIGIN_Z
 from armfleet.robots.sim import _mujoco
 from armfleet.robots.urdf import find_package_urdf
-from conftest import run_cli
+from conftest import cli_in_process, run_cli
 
 YUMI_URDF = "rtbdata/xacro/yumi_description/urdf/yumi.urdf"
 
@@ -315,6 +315,6 @@ def test_tiny_picking_run_end_to_end(tmp_path):
 
 
 def test_picking_refuses_reaching_options(tmp_path):
-    run = run_cli("reproduce", "--experiment", "picking", "--scenarios", "a", "--out", tmp_path / "x", ok=False)
+    run = cli_in_process("reproduce", "--experiment", "picking", "--scenarios", "a", "--out", tmp_path / "x")
     assert run.returncode == 2 and "--scenarios is an option of the reaching experiment" in run.stderr
     assert "Traceback" not in run.stderr and not (tmp_path / "x").exists()

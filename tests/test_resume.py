@@ -2,7 +2,7 @@
 
 import subprocess
 
-from conftest import ARMFLEET, run_cli, sigkill_when
+from conftest import ARMFLEET, cli_in_process, run_cli, sigkill_when
 
 
 def test_meta_train_resumes_after_sigkill(trained_model, tmp_path):
@@ -18,11 +18,11 @@ def test_meta_train_resumes_after_sigkill(trained_model, tmp_path):
     resumed = run_cli(*args, "--out", killed)
     assert "resumed from epoch" in resumed.stderr
     assert not (killed / "resume").exists()
-    whole = tmp_path / "whole"
-    run_cli(*args, "--out", whole)
+    whole = tmp_path / "whole"  # the uninterrupted reference, in this process (the same programs and flags)
+    assert cli_in_process(*args, "--out", whole).returncode == 0
     assert (killed / "params.safetensors").read_bytes() == (whole / "params.safetensors").read_bytes()
     assert (killed / "metrics.jsonl").read_text() == (whole / "metrics.jsonl").read_text()
     # a finished model is not trained again without --overwrite, and another training's state is not resumed
-    again = run_cli(*args, "--out", killed, ok=False)
+    again = cli_in_process(*args, "--out", killed)
     assert again.returncode == 2 and "pass --overwrite" in again.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["killed", "whole"]

@@ -7,7 +7,7 @@ import jax
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import min_jerk_demo, run_cli
+from conftest import cli_in_process, min_jerk_demo, run_cli
 
 from armfleet.robots import load, solve_ik
 from armfleet.robots.calibrate import calibrate_tool
@@ -82,8 +82,10 @@ def test_adapt_follows_the_demonstrations_not_the_description(tmp_path):
     assert "cross-validated" in adapt.stdout
     per_demo = [d["cv_end_error_m"] for d in summary["per_demo"]]
     assert summary["cv_end_error_m"] == pytest.approx(np.mean(per_demo))
-    run_cli("act", "--policy", tmp_path / "adapted", "--goals", tmp_path / "goals.npy", "--out", tmp_path / "raw.npz",
-            "--max-error-cm", "100", "--no-refine")
+    # the same policy's own reach, in this process (act above ran the installed script)
+    raw_act = cli_in_process("act", "--policy", tmp_path / "adapted", "--goals", tmp_path / "goals.npy", "--out",
+                             tmp_path / "raw.npz", "--max-error-cm", "100", "--no-refine")
+    assert raw_act.returncode == 0, raw_act.stderr[-2000:]
     with np.load(tmp_path / "raw.npz") as npz:
         raw = np.linalg.norm(np.stack([arm.fk(q[-1]) for q in npz["joints"]]) - goals, axis=-1).mean()
     print(f"adapt's cross-validated estimate {100 * summary['cv_end_error_m']:.2f} cm, the policy's true reach "

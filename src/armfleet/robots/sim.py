@@ -66,7 +66,9 @@ def build_model(robot, markers=None):
     mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = tex.name
     world = spec.worldbody
     world.add_light(pos=[0.5, -1.0, 2.0], dir=[-0.2, 0.5, -1.0], castshadow=False)  # shadows cost 5x per frame
-    world.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[1.5, 1.5, 0.01], material="grid",
+    # the plane's third size is its rendering grid's spacing: 5 cm, not 1 cm, cut a 320 x 240 frame's software (EGL)
+    # rendering from 34 to 13 ms CPU with no pixel moving by more than 1 of 255 (measured, one Panda frame)
+    world.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[1.5, 1.5, 0.05], material="grid",
                    contype=0, conaffinity=0)
     for m in [] if markers is None else np.asarray(markers, float):
         world.add_site(pos=m, size=[0.02, 0, 0], rgba=[0.1, 0.8, 0.2, 1])
