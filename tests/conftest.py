@@ -127,8 +127,10 @@ def panda_adapted(tmp_path_factory, trained_model):
                       [0.5, -0.1, 0.2]])
     q, _ = solve_ik([robot], goals, key=jax.random.PRNGKey(0))
     np.savez(d / "demos.npz", joints=np.stack([min_jerk_demo(robot.home, g) for g in q[0]]))
-    run_cli("adapt", "--model", trained_model / "ours", "--robot", d / "robot.json", "--demos", d / "demos.npz",
-            "--out", d / "adapted")
+    # in this process (the act and bad-input tests' policy; test_adapt runs adapt through the installed script)
+    run = cli_in_process("adapt", "--model", trained_model / "ours", "--robot", d / "robot.json", "--demos",
+                         d / "demos.npz", "--out", d / "adapted")
+    assert run.returncode == 0, run.stderr[-2000:]
     return d
 
 

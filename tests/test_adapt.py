@@ -284,11 +284,11 @@ def test_a_copied_model_works_without_the_original(trained_model, my_robot, tmp_
     arm = PinArm(my_robot / "my_panda.urdf")
     goals = np.array([[0.40, -0.08, 0.20], [0.52, 0.1, 0.3], [0.45, 0.0, 0.22], [0.38, 0.1, 0.28], [0.5, -0.1, 0.2]])
     np.savez(tmp_path / "demos.npz", joints=np.stack([min_jerk_demo(home, arm.ik(g, home)) for g in goals]))
-    run = _cli("adapt", "--model", moved, "--robot", my_robot / "robot.json", "--demos", tmp_path / "demos.npz",
-               "--out", tmp_path / "adapted")
+    run = _main("adapt", "--model", moved, "--robot", my_robot / "robot.json", "--demos", tmp_path / "demos.npz",
+                "--out", tmp_path / "adapted")
     assert run.returncode == 0, run.stderr[-1500:]
-    act = _cli("act", "--policy", tmp_path / "adapted", "--goals", "0.45,0,0.25", "--out", tmp_path / "t.json",
-               "--max-error-cm", "50")
+    act = _main("act", "--policy", tmp_path / "adapted", "--goals", "0.45,0,0.25", "--out", tmp_path / "t.json",
+                "--max-error-cm", "50")
     assert act.returncode == 0, act.stderr[-1500:]
     assert json.loads((tmp_path / "t.json").read_text())["trajectories"][0]["goal_index"] == 0
 
