@@ -96,9 +96,9 @@ def no_adaptation_ends(model_dir: Path, robot_json: Path, arm: PinArm, goals) ->
 def my_robot(tmp_path_factory):
     d = tmp_path_factory.mktemp("robot")
     modified_panda_urdf(d / "my_panda.urdf")
-    run = subprocess.run([ARMFLEET, "robots", "import", d / "my_panda.urdf", "--base-link", "panda_link0",
-                          "--tip-link", "tool", "--home", *map(str, PANDA_HOME), "--out", d / "robot.json"],
-                         capture_output=True, text=True)
+    # in this process (test_readme imports a URDF through the installed script)
+    run = cli_in_process("robots", "import", d / "my_panda.urdf", "--base-link", "panda_link0", "--tip-link", "tool",
+                         "--home", *map(str, PANDA_HOME), "--out", d / "robot.json")
     assert run.returncode == 0, run.stderr
     return d
 
@@ -164,12 +164,9 @@ def test_end_to_end_adapt_and_act(trained_model, my_robot, tmp_path, rng):
     np.testing.assert_allclose(finals, reached, atol=5e-3)  # MuJoCo tracks the commands to a few mm
 
 
-def _cli(*args):
-    return subprocess.run([ARMFLEET, *map(str, args)], capture_output=True, text=True)
-
-
 #: the refusals, messages and files of robots import, adapt and act, checked through the CLI's main in this process
-#: (conftest.cli_in_process); the flows a user runs go through the installed script (_cli and the fixtures)
+#: (conftest.cli_in_process); a user's flow (adapt, act, simulate) goes through the installed script in
+#: test_end_to_end_adapt_and_act, and in test_wrong_description and test_readme
 _main = cli_in_process
 
 

@@ -2,7 +2,6 @@
 
 import json
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 
@@ -80,8 +79,9 @@ def test_dataset_roundtrip_and_corruption(small_dataset, tmp_path):
 
 def test_cli_generate_and_its_errors(tmp_path):
     out = tmp_path / "cli"
-    run = subprocess.run([ARMFLEET, "generate", "--out", str(out), "--platforms", "yumi,panda", "--per-platform",
-                          "2", "--targets", "10", "--seed", "4", "--planar"], capture_output=True, text=True)
+    # in this process (the CLI's generate runs through the installed script in conftest.trained_model)
+    run = cli_in_process("generate", "--out", out, "--platforms", "yumi,panda", "--per-platform", "2", "--targets",
+                         "10", "--seed", "4", "--planar")
     assert run.returncode == 0, run.stderr
     assert "yumi" in run.stdout and "panda" in run.stdout and "IK success" in run.stdout
     ds = load_dataset(out)

@@ -306,10 +306,12 @@ def test_tiny_picking_run_end_to_end(tmp_path):
     assert cfg == PRESETS["tiny"] and latents["eval"].shape == (cfg.eval_scenes, 6)
     assert all(config_from_dict(config_dict(c)) == c for c in PRESETS.values())
     # resumed: every stage is loaded, the results are the same
-    again = run_cli("reproduce", "--experiment", "picking", "--preset", "tiny", "--out", out)
+    again = cli_in_process("reproduce", "--experiment", "picking", "--preset", "tiny", "--out", out)  # in this process
+    assert again.returncode == 0, again.stderr[-2000:]
     assert json.loads((out / "results.json").read_text())["grippers"] == results["grippers"]
     assert "meta-trained" not in again.stderr
-    replay = run_cli("simulate", "--pick", out / "pick.json")
+    replay = cli_in_process("simulate", "--pick", out / "pick.json")
+    assert replay.returncode == 0, replay.stderr[-2000:]
     expected = json.loads((out / "pick.json").read_text())["success"]
     assert replay.stdout.startswith("picked" if expected else "missed")
 

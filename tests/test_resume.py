@@ -2,7 +2,7 @@
 
 import subprocess
 
-from conftest import ARMFLEET, cli_in_process, run_cli, sigkill_when
+from conftest import ARMFLEET, cli_in_process, sigkill_when
 
 
 def test_meta_train_resumes_after_sigkill(trained_model, tmp_path):
@@ -15,7 +15,8 @@ def test_meta_train_resumes_after_sigkill(trained_model, tmp_path):
                             stderr=subprocess.DEVNULL)
     assert sigkill_when(proc, killed / "resume" / "config.json"), "no training state was saved"
     assert not (killed / "params.safetensors").exists(), "the training finished before it could be killed"
-    resumed = run_cli(*args, "--out", killed)
+    resumed = cli_in_process(*args, "--out", killed)  # the rerun, in this process (the killed run was the script)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
     assert "resumed from epoch" in resumed.stderr
     assert not (killed / "resume").exists()
     whole = tmp_path / "whole"  # the uninterrupted reference, in this process (the same programs and flags)
