@@ -257,7 +257,7 @@ def test_bad_inputs_to_adapt_and_act(trained_model, my_robot, tmp_path):
     _one_line_error(run, "1 of 1 goals refused")
     assert "refused goal 0 [2, 0, 0.3]: out of reach" in run.stderr
     _one_line_error(_main("act", "--policy", tmp_path / "a", "--goals", "nan,0,0.3", "--out", tmp_path / "t.npz"),
-                     "NaN")
+                    "NaN")
     run = _main("act", "--policy", tmp_path / "a", "--goals", "0.52,0.1,0.2", "--duration", "0.05", "--out",
                 tmp_path / "t.npz")
     _one_line_error(run, "1 of 1 goals refused")
