@@ -1,9 +1,10 @@
 """Every bad input of the reliability report ends in one `error:` line naming the problem, exit status 2, no
 traceback, and no file created, changed or deleted.
 
-The cases run through ``armfleet.cli.main`` in this process, the function the installed script calls (an
-uncaught exception would fail the test, so "no traceback" is checked by construction); test_outputs.py and
-test_adapt.py run the installed script itself.
+The cases run through ``armfleet.cli.main`` in this process (``conftest.cli_in_process``), the function the
+installed script calls (an uncaught exception would fail the test, so "no traceback" is checked by construction);
+the script's own refusals are checked by test_cli_help.py (a missing required option) and by the no-OpenGL case
+below.
 """
 
 import json
@@ -14,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from safetensors.numpy import load as st_load
+from conftest import cli_in_process
 from safetensors.numpy import save as st_save
 
-from armfleet.cli.main import main
 from armfleet.data.trajectories import ros_duration
 from armfleet.robots import load
 
@@ -270,14 +271,14 @@ def fx(trained_model, panda_adapted):
 
 
 @pytest.mark.parametrize("case", list(CASES))
-def test_bad_input(case, fx, tmp_path, capsys, monkeypatch):
+def test_bad_input(case, fx, tmp_path, monkeypatch):
     setup, needle = CASES[case]
     monkeypatch.chdir(tmp_path)
     argv = [str(a) for a in setup(tmp_path, fx)]
     watched = [tmp_path, fx.model.parent, fx.adapted.parent]
     before = [tree(w) for w in watched]
-    code = main(argv)
-    err = capsys.readouterr().err
+    run = cli_in_process(*argv)
+    code, err = run.returncode, run.stderr
     errors = [line for line in err.splitlines() if line.startswith("error:")]
     assert code == 2, err[-2000:]
     assert len(errors) == 1 and err.strip().splitlines()[-1] == errors[0], err[-2000:]

@@ -2,8 +2,6 @@
 
 import json
 import shutil
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,8 +12,6 @@ from armfleet.errors import FileFormatError
 from armfleet.planning import TrajectoryConfig, check_path, collision_model
 from armfleet.planning.collision import OK
 from armfleet.robots import PLATFORMS
-
-ARMFLEET = str(Path(sys.executable).with_name("armfleet"))
 
 
 def test_ik_success_per_platform(small_dataset):
