@@ -17,6 +17,17 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", _OWN_CACHE)
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(1 << 30))  # the mode the CLI uses (cli/main.py)
+# Python's bytecode, the same way: where PYTHONDONTWRITEBYTECODE is set (it is on the machines this project is
+# tested on) and the test environment was installed with `pip install --no-compile`, no process may keep the
+# bytecode of what it imports, so each of the session's Python processes (the xdist workers, every `armfleet`
+# command and worker process) compiled the ~1,100 modules it imports from source again: 3-4 s of CPU each (an
+# `armfleet --help` 4.9-5.8 s of CPU against 1.2-1.3 s with their bytecode, measured on 2 cores), about 3 minutes
+# of CPU over a suite. Here the session's processes write it to one directory of their own
+# (PYTHONPYCACHEPREFIX), shared as the XLA cache is, and nothing is written beside the sources or the venv's
+# packages. Only where the variable is set: elsewhere Python keeps its bytecode beside the sources, as usual.
+if os.environ.pop("PYTHONDONTWRITEBYTECODE", None):
+    sys.pycache_prefix = os.environ.setdefault("PYTHONPYCACHEPREFIX", tempfile.mkdtemp(prefix="armfleet-test-pyc-"))
+    sys.dont_write_bytecode = False
 # The Ray workers' XLA flags (one thread each, executors.WORKER_ENV) in every process of the session. XLA's
 # flags are part of the cache key, so without this the Ray workers compiled every program of test_ray's grid
 # again, in both workers (measured: the Ray half of the grid test 222 s with the local half's cache warm, 2092
