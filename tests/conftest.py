@@ -25,9 +25,11 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(1 << 30))  # the mod
 # of CPU over a suite. Here the session's processes write it to one directory of their own
 # (PYTHONPYCACHEPREFIX), shared as the XLA cache is, and nothing is written beside the sources or the venv's
 # packages. Only where the variable is set: elsewhere Python keeps its bytecode beside the sources, as usual.
+_OWN_PYCACHE = None  # the controller's, removed with the session; None in the xdist workers and elsewhere
 if os.environ.pop("PYTHONDONTWRITEBYTECODE", None):
-    sys.pycache_prefix = os.environ.setdefault("PYTHONPYCACHEPREFIX", tempfile.mkdtemp(prefix="armfleet-test-pyc-"))
-    sys.dont_write_bytecode = False
+    if "PYTHONPYCACHEPREFIX" not in os.environ:
+        _OWN_PYCACHE = os.environ["PYTHONPYCACHEPREFIX"] = tempfile.mkdtemp(prefix="armfleet-test-pyc-")
+    sys.pycache_prefix, sys.dont_write_bytecode = os.environ["PYTHONPYCACHEPREFIX"], False
 # The Ray workers' XLA flags (one thread each, executors.WORKER_ENV) in every process of the session. XLA's
 # flags are part of the cache key, so without this the Ray workers compiled every program of test_ray's grid
 # again, in both workers (measured: the Ray half of the grid test 222 s with the local half's cache warm, 2092
@@ -189,6 +191,8 @@ def pytest_collection_modifyitems(config, items):
 
 
 def pytest_unconfigure(config):
-    """The session's compilation cache goes with the session (the controller's, which xdist workers share, is
-    removed after they have finished)."""
+    """The session's compilation cache and bytecode go with the session (the controller's, which xdist workers
+    share, are removed after they have finished)."""
     shutil.rmtree(_OWN_CACHE, ignore_errors=True)
+    if _OWN_PYCACHE is not None:
+        shutil.rmtree(_OWN_PYCACHE, ignore_errors=True)
