@@ -16,7 +16,7 @@ _OWN_CACHE = tempfile.mkdtemp(prefix="armfleet-test-xla-")  # unused where the v
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", _OWN_CACHE)
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
-os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(1 << 30))  # the mode the CLI uses (cli/main.py)
+os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", "-1")  # the mode the CLI uses (cli/main.py, trim_cache)
 # Python's bytecode, the same way: where PYTHONDONTWRITEBYTECODE is set (it is on the machines this project is
 # tested on) and the test environment was installed with `pip install --no-compile`, no process may keep the
 # bytecode of what it imports, so each of the session's Python processes (the xdist workers, every `armfleet`

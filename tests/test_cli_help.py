@@ -79,6 +79,27 @@ def test_compilation_cache_entries_without_access_time_are_repaired(tmp_path):
     assert cache.get("new") == b"y" * 10 and add_missing_access_times(tmp_path) == 0
 
 
+def test_the_compilation_cache_is_cut_to_its_limit_least_recently_used_first(tmp_path):
+    """The CLI runs JAX's cache without JAX's size limit (which rereads every entry on each write) and cuts it
+    once as a command starts: the entries last used longest ago go first, until the rest fit. An entry's last
+    use is its file's latest access or modification, or a later JAX access-time record."""
+    import os
+
+    from armfleet.cli.main import trim_cache
+
+    day = 86_400 * 10**9
+    for age, name in enumerate(["e", "d", "c", "b", "a"]):  # a was used longest ago, e last
+        entry = tmp_path / f"{name}-cache"
+        entry.write_bytes(b"x" * 100)
+        os.utime(entry, ns=(10**18 - age * day, 10**18 - age * day))
+    (tmp_path / "a-atime").write_bytes((10**18).to_bytes(8, "little"))  # a bounded run's record: a used just now
+    (tmp_path / "b-atime").write_bytes(bytes(8))  # a repaired entry's record (0) leaves b's file times
+    assert trim_cache(tmp_path, 500) == 0  # it fits: nothing goes
+    assert trim_cache(tmp_path, 250) == 3
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a-atime", "a-cache", "e-cache"]
+    assert trim_cache(tmp_path / "missing", 0) == 0
+
+
 def test_reproduce_ablation_option_none_all_or_a_list():
     from armfleet.cli.reproduce import Reproduce
     from armfleet.eval.reproduce import PAPER_ABLATION, VARIANTS

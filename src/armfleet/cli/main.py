@@ -32,11 +32,11 @@ class RobotsHelp:
 def use_compilation_cache() -> str | None:
     """Keep XLA's compiled programs on disk between runs (JAX's persistent compilation cache), in
     ``$JAX_COMPILATION_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/armfleet/xla`` (``~/.cache/armfleet/xla``);
-    ``ARMFLEET_XLA_CACHE=0`` turns it off; at most 1 GiB (the least recently used programs go first). Most of a
-    short command is compilation (a tiny two-scenario `reproduce` took 121 s with nothing cached, 35 s with
-    everything), and every program is cached, however quick to compile. The results do not depend on it: a cached
-    program is the same program. Ray workers inherit the setting through the environment. Returns the directory, or
-    None where it is off."""
+    ``ARMFLEET_XLA_CACHE=0`` turns it off; cut to :data:`CACHE_LIMIT_BYTES` as the command starts (the least
+    recently used programs go first, :func:`trim_cache`). Most of a short command is compilation (a tiny
+    two-scenario `reproduce` took 121 s with nothing cached, 35 s with everything), and every program is cached,
+    however quick to compile. The results do not depend on it: a cached program is the same program. Ray workers
+    inherit the setting through the environment. Returns the directory, or None where it is off."""
     if os.environ.get("ARMFLEET_XLA_CACHE", "1") == "0":
         return None
     path = os.environ.get("JAX_COMPILATION_CACHE_DIR")
@@ -47,14 +47,15 @@ def use_compilation_cache() -> str | None:
         Path(path).mkdir(parents=True, exist_ok=True)
     except OSError:  # a read-only home: run without the cache
         return None
-    # in the environment, so that Ray workers use the cache in the same mode: a worker without the size limit
-    # writes entries without the access-time files that a bounded process's eviction reads
+    # in the environment, so that the worker processes and Ray workers use the cache in the same mode. JAX's own
+    # size limit off (-1): see trim_cache
     for name, value in (("JAX_COMPILATION_CACHE_DIR", path), ("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0"),
-                        ("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0"),
-                        ("JAX_COMPILATION_CACHE_MAX_SIZE", str(1 << 30))):  # least recently used go past 1 GiB
+                        ("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0"), ("JAX_COMPILATION_CACHE_MAX_SIZE", "-1")):
         os.environ.setdefault(name, value)
-    if int(os.environ["JAX_COMPILATION_CACHE_MAX_SIZE"]) > 0:
-        add_missing_access_times(Path(path))
+    if int(os.environ["JAX_COMPILATION_CACHE_MAX_SIZE"]) > 0:  # a limit set by the user: JAX's, which reads
+        add_missing_access_times(Path(path))  # every entry's access-time file on each write
+    else:
+        trim_cache(Path(path), CACHE_LIMIT_BYTES)
     import jax
 
     jax.config.update("jax_compilation_cache_dir", path)
@@ -80,12 +81,48 @@ def use_one_thread_xla() -> None:
     os.environ.setdefault("XLA_FLAGS", WORKER_ENV["XLA_FLAGS"])
 
 
+#: the most the compilation cache keeps between commands (:func:`trim_cache`)
+CACHE_LIMIT_BYTES = 1 << 30
+
+
+def trim_cache(path: Path, limit: int) -> int:
+    """Remove the least recently used entries of the compilation cache at ``path`` until it holds at most ``limit``
+    bytes: once, as a command starts. JAX's own limit (``JAX_COMPILATION_CACHE_MAX_SIZE`` > 0) does this on each
+    write, reading every entry's size and access-time file each time, which grows with the square of the entries:
+    2,500 writes of 20 kB took 74 s of CPU with it against 0.12 s without (`python benchmarks/xla_cache.py`), and
+    a test suite of about 2,000 programs compiled them under its file lock. An entry's last use is the latest of
+    its file's access and modification times and its JAX access-time record, where an earlier bounded run wrote
+    one (a file's access time follows the mount's rule: on Linux's default, relatime, at most a day behind).
+    Returns how many entries were removed; an unreadable cache is left as it is."""
+    entries, total = [], 0
+    try:
+        for entry in path.glob("*-cache"):
+            stat = entry.stat()
+            record = entry.with_name(entry.name.removesuffix("-cache") + "-atime")
+            used = max(stat.st_atime_ns, stat.st_mtime_ns)
+            if record.exists():
+                used = max(used, int.from_bytes(record.read_bytes()[:8], "little"))
+            entries.append((used, entry.name, stat.st_size, entry, record))
+            total += stat.st_size
+        removed = 0
+        for _, _, size, entry, record in sorted(entries):
+            if total <= limit:
+                break
+            entry.unlink(missing_ok=True)
+            record.unlink(missing_ok=True)
+            total -= size
+            removed += 1
+    except OSError:  # a cache we cannot read or write: JAX warns and runs without it
+        return 0
+    return removed
+
+
 def add_missing_access_times(path: Path) -> int:
     """Give every entry of the compilation cache at ``path`` that lacks its ``-atime`` file one that makes it the
-    least recently used. Entries written without a size limit have none (older armfleet's Ray workers wrote
-    them), and JAX 0.10's eviction, which reads every entry's access time, then fails on each later write with
-    "Error writing persistent compilation cache entry" (fixed upstream in jax-ml/jax#39883). Returns how many
-    were added."""
+    least recently used. Entries written without JAX's size limit have none (armfleet's commands write theirs so,
+    :func:`trim_cache`), and where a user sets ``JAX_COMPILATION_CACHE_MAX_SIZE``, JAX 0.10's eviction, which
+    reads every entry's access time, then fails on each later write with "Error writing persistent compilation
+    cache entry" (fixed upstream in jax-ml/jax#39883). Returns how many were added."""
     added = 0
     try:
         for entry in path.glob("*-cache"):
