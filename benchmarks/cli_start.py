@@ -54,7 +54,7 @@ def bytecode(script: str, repeat: int) -> None:
         _wall_cpu([script, "--help"], with_pyc)  # fills the warm prefix
         rounds = [(_wall_cpu([script, "--help"], with_pyc), _wall_cpu([script, "--help"], without))
                   for _ in range(repeat)]
-    (w1, c1), (w0, c0) = ((statistics.median(r[i][j] for r in rounds) for j in (0, 1)) for i in (0, 1))
+    (w1, c1), (w0, c0) = ([statistics.median(r[i][j] for r in rounds) for j in (0, 1)] for i in (0, 1))
     print(f"armfleet --help with its bytecode: {w1:.2f} s wall, {c1:.2f} s CPU; compiling every module from "
           f"source: {w0:.2f} s wall, {c0:.2f} s CPU ({c0 / c1:.1f}x the CPU; medians of {repeat} interleaved rounds)")
 

@@ -17,14 +17,14 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", _OWN_CACHE)
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", "-1")  # the mode the CLI uses (cli/main.py, trim_cache)
-# Python's bytecode, the same way: where PYTHONDONTWRITEBYTECODE is set (it is on the machines this project is
-# tested on) and the test environment was installed with `pip install --no-compile`, no process may keep the
+# Python's bytecode, the same way: where PYTHONDONTWRITEBYTECODE is set (it is on the machine this project is
+# developed on) and the test environment was installed with `pip install --no-compile`, no process may keep the
 # bytecode of what it imports, so each of the session's Python processes (the xdist workers, every `armfleet`
-# command and worker process) compiled the ~1,100 modules it imports from source again: 3-4 s of CPU each (an
-# `armfleet --help` 4.9-5.8 s of CPU against 1.2-1.3 s with their bytecode, measured on 2 cores), about 3 minutes
-# of CPU over a suite. Here the session's processes write it to one directory of their own
-# (PYTHONPYCACHEPREFIX), shared as the XLA cache is, and nothing is written beside the sources or the venv's
-# packages. Only where the variable is set: elsewhere Python keeps its bytecode beside the sources, as usual.
+# command and worker process) compiled the ~1,100 modules it imports from source again: an `armfleet --help` took
+# 4.36 s of CPU so against 1.31 s with their bytecode (`python benchmarks/cli_start.py`, 2 cores), and the suite's
+# CPU fell to 0.86x with this (`python benchmarks/suite_ab.py`). Here the session's processes write it to one
+# directory of their own (PYTHONPYCACHEPREFIX), shared as the XLA cache is, and nothing is written beside the
+# sources or the venv's packages. Only where the variable is set: elsewhere Python keeps its bytecode as usual.
 _OWN_PYCACHE = None  # the controller's, removed with the session; None in the xdist workers and elsewhere
 if os.environ.pop("PYTHONDONTWRITEBYTECODE", None):
     if "PYTHONPYCACHEPREFIX" not in os.environ:
