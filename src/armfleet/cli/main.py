@@ -89,8 +89,8 @@ def trim_cache(path: Path, limit: int) -> int:
     """Remove the least recently used entries of the compilation cache at ``path`` until it holds at most ``limit``
     bytes: once, as a command starts. JAX's own limit (``JAX_COMPILATION_CACHE_MAX_SIZE`` > 0) does this on each
     write, reading every entry's size and access-time file each time, which grows with the square of the entries:
-    2,500 writes of 20 kB took 74 s of CPU with it against 0.12 s without (`python benchmarks/xla_cache.py`), and
-    a test suite of about 2,000 programs compiled them under its file lock. An entry's last use is the latest of
+    2,500 writes of 20 kB took 77.1 s of CPU with it against 0.19 s without (`python benchmarks/xla_cache.py`),
+    and every process sharing the cache waits on its file lock meanwhile. An entry's last use is the latest of
     its file's access and modification times and its JAX access-time record, where an earlier bounded run wrote
     one (a file's access time follows the mount's rule: on Linux's default, relatime, at most a day behind).
     Returns how many entries were removed; an unreadable cache is left as it is."""
