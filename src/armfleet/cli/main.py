@@ -81,6 +81,11 @@ def use_one_thread_xla() -> None:
     os.environ.setdefault("XLA_FLAGS", WORKER_ENV["XLA_FLAGS"])
 
 
+def _access_record(entry: Path) -> Path:
+    """The ``KEY-atime`` file where JAX's size-limited cache records when the entry ``KEY-cache`` was last used."""
+    return entry.with_name(entry.name.removesuffix("-cache") + "-atime")
+
+
 #: the most the compilation cache keeps between commands (:func:`trim_cache`)
 CACHE_LIMIT_BYTES = 1 << 30
 
@@ -98,7 +103,7 @@ def trim_cache(path: Path, limit: int) -> int:
     try:
         for entry in path.glob("*-cache"):
             stat = entry.stat()
-            record = entry.with_name(entry.name.removesuffix("-cache") + "-atime")
+            record = _access_record(entry)
             used = max(stat.st_atime_ns, stat.st_mtime_ns)
             if record.exists():
                 used = max(used, int.from_bytes(record.read_bytes()[:8], "little"))
@@ -126,7 +131,7 @@ def add_missing_access_times(path: Path) -> int:
     added = 0
     try:
         for entry in path.glob("*-cache"):
-            atime = entry.with_name(entry.name.removesuffix("-cache") + "-atime")
+            atime = _access_record(entry)
             if not atime.exists():
                 atime.write_bytes((0).to_bytes(8, "little"))
                 added += 1
