@@ -18,14 +18,13 @@ import sys
 import time
 
 
-def child(method: str, runs: int, pin: bool) -> dict:
-    if pin:
-        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+def quick_step(method: str, runs: int):
+    """The training state and bound step (``armfleet.meta.make_step``) of ``runs`` runs of ``method`` at the quick
+    preset's sizes: 96 robots x 60 trajectories of random data, meta-batch 8 (also benchmarks/compile_flags.py)."""
     import jax
     import numpy as np
 
     from armfleet.meta import MethodConfig, TaskData, TrainConfig, make_step
-    from armfleet.meta.train import STEP_CHUNK
     from armfleet.models.normalize import scales
     from armfleet.robots import PLATFORMS, make_fleet, stack_params
 
@@ -36,8 +35,18 @@ def child(method: str, runs: int, pin: bool) -> dict:
     data = TaskData(*(np.asarray(a, np.float32) for a in (
         rng.normal(size=(n, 60, 6)), rng.normal(size=(n, 60, 98)), np.ones((n, 60)))),
         kin=stack_params(robots), home=home, half=half, ends=rng.normal(size=(n, 60, 3)))
-    state, step = make_step(MethodConfig(method=method), TrainConfig(meta_batch=8), data,
-                            np.tile(np.arange(n), (runs, 1)), keys=jax.random.split(jax.random.PRNGKey(0), runs))
+    return make_step(MethodConfig(method=method), TrainConfig(meta_batch=8), data, np.tile(np.arange(n), (runs, 1)),
+                     keys=jax.random.split(jax.random.PRNGKey(0), runs))
+
+
+def child(method: str, runs: int, pin: bool) -> dict:
+    if pin:
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    import jax
+
+    from armfleet.meta.train import STEP_CHUNK
+
+    state, step = quick_step(method, runs)
     timings = []
     for i in range(2):  # the first call compiles and runs; the second only runs
         wall, cpu = time.perf_counter(), time.process_time()

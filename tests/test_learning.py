@@ -556,15 +556,19 @@ def test_padded_draws_are_jax_random_choice_bit_for_bit():
 
 def test_trainings_of_other_sizes_and_lengths_share_one_step_program(tiny_fleet):
     """Two trainings of ours on 12 and 20 robots, 1 and 3 epochs (a constant rate): one compiled step between
-    them, where the step's shapes once held the number of training robots (one per scenario and method)."""
+    them, where the step's shapes once held the number of training robots (one per scenario and method). The
+    training config is the every-method and blr tests' (lengths aside), whose ours step (8 robots) is then this
+    one too: in the suite's worker it is compiled once between the three tests (4.4 s of compile CPU it took
+    here with a config of its own, benchmarks/suite_compile.py), and the check does not depend on their order."""
     from armfleet.meta.train import train_step_runs
 
     data = tiny_fleet[3]
-    before = train_step_runs._cache_size()
+    sizes = [train_step_runs._cache_size()]
     for n, epochs in ((12, 1), (20, 3)):
-        cfg = TrainConfig(epochs=epochs, meta_batch=4, query=10, end_weight=0.0)
+        cfg = TrainConfig(epochs=epochs, meta_batch=4, learning_rate=1e-3)
         meta_train_runs(MethodConfig(method="ours"), cfg, data, np.arange(n)[None], keys=jax.random.PRNGKey(1)[None])
-    assert train_step_runs._cache_size() == before + 1
+        sizes.append(train_step_runs._cache_size())
+    assert sizes[2] == sizes[1] <= sizes[0] + 1, sizes  # the second training added no program, the first one at most
 
 
 def test_the_optimiser_states_in_one_program_are_the_eager_ones():
@@ -859,7 +863,9 @@ def test_blr_task_space_noise_estimate_finds_the_goals_noise(x64):
     from armfleet.meta import blr_task_space
 
     nominal, prior, ws, g, log_noise = _task_space_case(noise_m=2e-3)
-    _, _, s2 = blr_task_space(prior, g, log_noise, nominal, ws, noise=2e-3, iters=8)
+    # the step test's 40 iterations (a static argument): one compiled program between the two tests, where 8 here
+    # compiled a second one (5.7 s of CPU, benchmarks/suite_compile.py); s_hat^2 moved by 0.2% of (2 mm)^2
+    _, _, s2 = blr_task_space(prior, g, log_noise, nominal, ws, noise=2e-3, iters=40)
     assert float(s2) == pytest.approx(4e-6, rel=0.15)
 
 
