@@ -1,5 +1,5 @@
 """Whether an XLA or JAX setting makes the costliest program of the suite and of a cold `reproduce` cheaper to
-compile: ours' meta-training step (17 compilations, 98 s of the default suite's 382 s of compile CPU in
+compile: ours' meta-training step (16 compilations, 82.7 s of the default suite's 351 s of compile CPU in
 `benchmarks/suite_compile.py`), and whether its results keep their bits.
 
 Each setting compiles the step (`armfleet.meta.make_step`, a chunk of STEP_CHUNK steps, as meta_train_runs runs
@@ -7,10 +7,10 @@ it) for ``--runs`` runs at the quick preset's sizes (96 robots x 60 trajectories
 with the worker processes' XLA flags plus the setting, no compilation cache, pinned to one core (the suite's cores
 are busy: CPU, not wall, is what a setting saves there). Compile CPU is the first chunk's less the second's. The
 settings run interleaved, ``--rounds`` times, so that the machine's drift falls on all of them alike; printed:
-each one's median compile CPU, its ratio to the default's medians in the same run, and whether the parameters
-after two chunks have the default's bits.
+each one's median compile CPU, its ratio to the default's median in the same run, each round's ratio to that
+round's default (the spread), and whether the parameters after two chunks have the default's bits.
 
-Usage: python benchmarks/compile_flags.py [--rounds 3] [--runs 1] [--method ours]
+Usage: python benchmarks/compile_flags.py [--rounds 3] [--runs 1] [--method ours] [--only "LABEL,LABEL"]
 """
 
 import argparse
