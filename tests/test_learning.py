@@ -124,8 +124,8 @@ def test_every_method_trains_and_predicts(tiny_fleet):
     _, _, _, data = tiny_fleet
     for method in METHODS:
         cfg = MethodConfig(method=method)
-        # the blr test's training config (lengths aside): ours' and blr's step and blr's calibration programs
-        # are compiled once between the two tests (the other loads them from the compilation cache)
+        # the blr and sizes tests' training config (lengths aside): ours' and blr's step and blr's calibration
+        # programs are compiled once between the three tests (the others load them or find them in memory)
         params = meta_train(cfg, TrainConfig(epochs=3, meta_batch=4, learning_rate=1e-3), data, np.arange(8),
                             key=jax.random.PRNGKey(0))
         sup = Support(jnp.asarray(data.alpha[0, :5], jnp.float32), jnp.asarray(data.tau[0, :5], jnp.float32))
