@@ -9,8 +9,8 @@ records, at exit:
 * every XLA compilation (JAX's persistent-cache misses): the program's cache key and name, the wall and the
   process's CPU seconds of the compile, and the test that was running (``PYTEST_CURRENT_TEST``, which a test's
   subprocesses inherit; a session fixture's compiling counts to the test whose set-up built it);
-* every load from the persistent compilation cache (a hit);
-* JAX's duration events: tracing, lowering, compiling and cache loads, summed.
+* every load from the persistent compilation cache (a hit): the program's cache key and name and the test;
+* JAX's duration events: tracing, lowering, compiling and cache loads, summed, and by function and test.
 
 It prints the suite's wall and CPU, the compile CPU, the distinct programs, the CPU spent compiling a program
 that some process had compiled already (two processes at once, before either wrote the cache), and the bound
@@ -33,7 +33,7 @@ from pathlib import Path
 SHIM = r'''
 import atexit, builtins, json, os, sys, time
 
-_rec = {"compiles": [], "hits": 0, "events": {}}
+_rec = {"compiles": [], "hits": 0, "loads": [], "events": {}, "by_fun": {}}
 _miss = [None]
 _hooked = [False]
 _T0 = time.time()
@@ -51,6 +51,7 @@ def _hook():
 
     def log_hit(module_name, cache_key):
         _rec["hits"] += 1
+        _rec["loads"].append([cache_key, module_name, _test()])
         return hit(module_name, cache_key)
 
     def log_miss(module_name, cache_key):
@@ -70,8 +71,12 @@ def _hook():
     compiler.log_persistent_cache_hit, compiler.log_persistent_cache_miss = log_hit, log_miss
     compiler.backend_compile_and_load = backend_compile_and_load
 
-    def listen(event, seconds, **_):
+    def listen(event, seconds, fun_name=None, **_):
         _rec["events"][event] = _rec["events"].get(event, 0.0) + seconds
+        if fun_name is not None:  # tracing and lowering, by function and test
+            k = "|".join((event.rsplit("/", 1)[-1], str(fun_name), _test()))
+            n, t = _rec["by_fun"].get(k, (0, 0.0))
+            _rec["by_fun"][k] = (n + 1, t + seconds)
 
     import jax.monitoring
     jax.monitoring.register_event_duration_secs_listener(listen)
@@ -169,6 +174,15 @@ def main():
     for name, s in per_prog.most_common(args.top):
         n = sum(1 for r in compiles if r[1] == name)
         print(f"  {s:7.1f} s  {n:4d}x  {name}")
+    staged = collections.Counter()  # tracing and lowering: paid by every process that runs a program, cached or not
+    for p in procs:
+        for k, (n, t) in p["by_fun"].items():
+            event, fun, _ = k.split("|", 2)
+            if event in ("jaxpr_trace_duration", "jaxpr_to_mlir_module_duration"):
+                staged[fun] += t
+    print(f"the {args.top} functions whose tracing and lowering cost most (wall, every process; cached or not):")
+    for name, s in staged.most_common(args.top):
+        print(f"  {s:7.1f} s  {name}")
     print(f"(raw records: {tmp / 'profile'})")
     return 0 if rc == 0 else 1
 

@@ -100,7 +100,10 @@ def test_grasp_motions_are_consistent_over_the_picking_area():
     assert len(pairs) > 50
     grasps = np.c_[xy, np.full(len(xy), GRASP_HEIGHT)]
     for gripper in TEST_GRIPPERS:
-        q, ok = grasp_motion(picking_robot(gripper), grasps)
+        # in two calls of 200 (a target's motion depends on it alone): both run in pose_ik's chunks of 64 rows,
+        # the tiny picking run's program, where one call of 400 compiled a program of its own (3.4 s on 2 cores)
+        robot = picking_robot(gripper)
+        q, ok = (np.concatenate(parts) for parts in zip(*(grasp_motion(robot, g) for g in np.split(grasps, 2))))
         assert ok.all()
         jump = np.abs(q[pairs[:, 0], -1] - q[pairs[:, 1], -1]).max(axis=1)
         assert jump.max() < 0.1, (gripper, jump.max())

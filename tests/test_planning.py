@@ -243,7 +243,7 @@ def _row_call(robots, idx, goals):
     import jax.numpy as jnp
 
     from armfleet.planning.collision import stack_models
-    from armfleet.planning.planner import _straight_chunk
+    from armfleet.planning.planner import _straight_chunk, box_values
     from armfleet.robots import stack_params
 
     f32 = lambda a: jnp.asarray(a[idx], jnp.float32)  # noqa: E731
@@ -252,7 +252,7 @@ def _row_call(robots, idx, goals):
         type(stack_params(robots))(*(f32(f) for f in stack_params(robots))),
         type(models)(*(jnp.asarray(f[idx]) for f in models)),
         *(f32(np.stack([getattr(r, f) for r in robots])) for f in ("lower", "upper", "velocity", "home")),
-        jnp.asarray(goals, jnp.float32), TrajectoryConfig(), ())
+        jnp.asarray(goals, jnp.float32), box_values(()), TrajectoryConfig())
     return tuple(np.asarray(c) for c in codes)
 
 

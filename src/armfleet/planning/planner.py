@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from functools import partial
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -60,13 +61,29 @@ def _layout(n_r: int, n_t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.repeat(np.arange(n_r), k), goal, real
 
 
-@partial(jax.jit, static_argnames=("cfg", "boxes"))
-def _straight_chunk(params, model, lower, upper, velocity, home, goals, cfg, boxes):
+class _BoxValues(NamedTuple):
+    """A box as :func:`posture_reasons_xyz` reads it, its six numbers traced (``box_values``' rows)."""
+
+    center: tuple
+    half_extents: tuple
+
+
+def box_values(boxes) -> np.ndarray:
+    """The boxes' centres and half extents (B, 2, 3) float32: the straight check takes them as an argument, not
+    as constants of its program, so that every set of B boxes, wherever they stand, runs one compiled program
+    (the suite compiled one per box placement, about 10 s each on 2 cores). The float32 values are the ones the
+    constants were, so the codes are the same."""
+    return np.asarray([(b.center, b.half_extents) for b in boxes], np.float32).reshape(len(boxes), 2, 3)
+
+
+@partial(jax.jit, static_argnames=("cfg",))
+def _straight_chunk(params, model, lower, upper, velocity, home, goals, boxes, cfg):
     """Straight motions home -> goals (C, N, 7) of a chunk of C robots: reason codes of the motion and of the
-    goal posture alone (C, N). Written on the whole batch (the robots' parameters broadcast against their
-    goals and samples) rather than vmapped: the same operations, traced once instead of through two levels of
-    ``vmap`` (its tracing cost 0.6 s per compiled program). (The commands themselves are computed once, in
-    float64, by ``straight_commands``.)"""
+    goal posture alone (C, N); ``boxes`` (B, 2, 3) from :func:`box_values`. Written on the whole batch (the
+    robots' parameters broadcast against their goals and samples) rather than vmapped: the same operations,
+    traced once instead of through two levels of ``vmap`` (its tracing cost 0.6 s per compiled program). (The
+    commands themselves are computed once, in float64, by ``straight_commands``.)"""
+    boxes = tuple(_BoxValues(tuple(b[0]), tuple(b[1])) for b in boxes)
     per = lambda tree, extra: type(tree)(*(f.reshape(f.shape[:1] + (1,) * extra + f.shape[1:]) for f in tree))  # noqa: E731
     dense = straight_samples(home[:, None, :], goals, cfg.dense_times(), jnp)  # (C, N, K, 7)
     codes = posture_codes(per(params, 2), dense, per(model, 2), boxes, jnp)  # (C, N, K)
@@ -90,6 +107,7 @@ def straight_check(robots, goals, *, traj: TrajectoryConfig = TrajectoryConfig()
     models = stack_models([collision_model(r) for r in robots])
     limits = [np.stack([getattr(r, f) for r in robots]) for f in ("lower", "upper", "velocity", "home")]
     row_robot, row_goal, row_real = _layout(n_r, n_t)
+    box_arrays = jax.device_put(box_values(boxes))
     n_rows = len(row_robot)
 
     def chunk(start):
@@ -98,7 +116,8 @@ def straight_check(robots, goals, *, traj: TrajectoryConfig = TrajectoryConfig()
         take = lambda a: jnp.asarray(a[idx], jnp.float32)  # noqa: E731
         code, goal_code = _straight_chunk(
             KinParams(*(take(f) for f in params)), type(models)(*(jnp.asarray(f[idx]) for f in models)),
-            *(take(a) for a in limits), jnp.asarray(goals[idx[:, None], row_goal[rows]], jnp.float32), traj, boxes,
+            *(take(a) for a in limits), jnp.asarray(goals[idx[:, None], row_goal[rows]], jnp.float32), box_arrays,
+            traj,
         )
         keep = slice(0, min(CHUNK, n_rows - start))
         return np.asarray(code)[keep], np.asarray(goal_code)[keep]
