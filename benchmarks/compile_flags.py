@@ -1,6 +1,7 @@
 """Whether an XLA or JAX setting makes the costliest program of the suite and of a cold `reproduce` cheaper to
 compile: the meta-training step (the methods' 16 step programs are 82.7-106.6 s of the default suite's 351-393 s of
-compile CPU in `benchmarks/suite_compile.py`, by the hour; ours' is timed here), and whether its results keep their bits.
+compile CPU in `benchmarks/suite_compile.py`, by the hour; ours' is timed here), and whether its results keep their
+bits.
 
 Each setting compiles the step (`armfleet.meta.make_step`, a chunk of STEP_CHUNK steps, as meta_train_runs runs
 it) for ``--runs`` runs at the quick preset's sizes (96 robots x 60 trajectories, meta-batch 8) in a fresh process
