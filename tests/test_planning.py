@@ -193,6 +193,12 @@ def test_the_fleets_straight_check_equals_the_float64_path_check(rng):
                 seen.add(REASONS[int(want)])
     every = {"ok", "joint_limits", "velocity_limit", "table_collision", "self_collision", "obstacle_collision"}
     assert every <= seen, seen
+    # the boxes are an argument of the check's program, not its constants: a box elsewhere compiles nothing new
+    from armfleet.planning.planner import _straight_chunk
+
+    programs = _straight_chunk._cache_size()
+    straight_check(robots, goals, boxes=(Box(center=(0.3, 0.2, 0.2), half_extents=(0.03, 0.03, 0.03)),))
+    assert _straight_chunk._cache_size() == programs
 
 
 def test_velocity_limit_is_checked():
@@ -243,7 +249,7 @@ def _row_call(robots, idx, goals):
     import jax.numpy as jnp
 
     from armfleet.planning.collision import stack_models
-    from armfleet.planning.planner import _straight_chunk, box_values
+    from armfleet.planning.planner import _box_values, _straight_chunk
     from armfleet.robots import stack_params
 
     f32 = lambda a: jnp.asarray(a[idx], jnp.float32)  # noqa: E731
@@ -252,7 +258,7 @@ def _row_call(robots, idx, goals):
         type(stack_params(robots))(*(f32(f) for f in stack_params(robots))),
         type(models)(*(jnp.asarray(f[idx]) for f in models)),
         *(f32(np.stack([getattr(r, f) for r in robots])) for f in ("lower", "upper", "velocity", "home")),
-        jnp.asarray(goals, jnp.float32), box_values(()), TrajectoryConfig())
+        jnp.asarray(goals, jnp.float32), _box_values(()), TrajectoryConfig())
     return tuple(np.asarray(c) for c in codes)
 
 

@@ -62,13 +62,13 @@ def _layout(n_r: int, n_t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 class _BoxValues(NamedTuple):
-    """A box as :func:`posture_reasons_xyz` reads it, its six numbers traced (``box_values``' rows)."""
+    """A box as :func:`posture_reasons_xyz` reads it, its six numbers traced (``_box_values``' rows)."""
 
     center: tuple
     half_extents: tuple
 
 
-def box_values(boxes) -> np.ndarray:
+def _box_values(boxes) -> np.ndarray:
     """The boxes' centres and half extents (B, 2, 3) float32: the straight check takes them as an argument, not
     as constants of its program, so that every set of B boxes, wherever they stand, runs one compiled program
     (the suite compiled one per box placement, about 10 s each on 2 cores). The float32 values are the ones the
@@ -79,7 +79,7 @@ def box_values(boxes) -> np.ndarray:
 @partial(jax.jit, static_argnames=("cfg",))
 def _straight_chunk(params, model, lower, upper, velocity, home, goals, boxes, cfg):
     """Straight motions home -> goals (C, N, 7) of a chunk of C robots: reason codes of the motion and of the
-    goal posture alone (C, N); ``boxes`` (B, 2, 3) from :func:`box_values`. Written on the whole batch (the
+    goal posture alone (C, N); ``boxes`` (B, 2, 3) from :func:`_box_values`. Written on the whole batch (the
     robots' parameters broadcast against their goals and samples) rather than vmapped: the same operations,
     traced once instead of through two levels of ``vmap`` (its tracing cost 0.6 s per compiled program). (The
     commands themselves are computed once, in float64, by ``straight_commands``.)"""
@@ -107,7 +107,7 @@ def straight_check(robots, goals, *, traj: TrajectoryConfig = TrajectoryConfig()
     models = stack_models([collision_model(r) for r in robots])
     limits = [np.stack([getattr(r, f) for r in robots]) for f in ("lower", "upper", "velocity", "home")]
     row_robot, row_goal, row_real = _layout(n_r, n_t)
-    box_arrays = jax.device_put(box_values(boxes))
+    box_arrays = jax.device_put(_box_values(boxes))
     n_rows = len(row_robot)
 
     def chunk(start):
