@@ -21,7 +21,6 @@ import os
 import statistics
 import subprocess
 import sys
-import time
 
 #: the settings tried: (label, extra XLA flags, extra environment)
 SETTINGS = (
@@ -43,20 +42,13 @@ def child(method: str, runs: int) -> dict:
     import jax
     import numpy as np
 
-    from armfleet.meta.train import STEP_CHUNK
-    from compile_threads import quick_step  # this directory's: the same program as compile_threads.py's
+    from compile_threads import timed_compile  # this directory's: the same program and timing as compile_threads.py's
 
-    state, step = quick_step(method, runs)
-    cpu = []
-    for i in range(2):  # the first call compiles and runs; the second only runs
-        c = time.process_time()
-        state, losses = step(state, i * STEP_CHUNK, STEP_CHUNK)
-        jax.block_until_ready(losses)
-        cpu.append(time.process_time() - c)
+    seconds, state = timed_compile(method, runs)
     digest = hashlib.sha256()
     for leaf in jax.tree_util.tree_leaves(state[0]):
         digest.update(np.asarray(leaf).tobytes())
-    return {"cpu": cpu[0] - cpu[1], "bits": digest.hexdigest()[:16]}
+    return {"cpu": seconds["cpu"], "bits": digest.hexdigest()[:16]}
 
 
 def measure(args, flags: str, env: dict) -> dict:

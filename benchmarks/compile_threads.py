@@ -39,9 +39,10 @@ def quick_step(method: str, runs: int):
                      keys=jax.random.split(jax.random.PRNGKey(0), runs))
 
 
-def child(method: str, runs: int, pin: bool) -> dict:
-    if pin:
-        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+def timed_compile(method: str, runs: int) -> tuple[dict, tuple]:
+    """The compile of :func:`quick_step`'s program in this process: two chunks of STEP_CHUNK steps, the first
+    compiling and running, the second only running; their difference in wall and CPU seconds, and the training
+    state after both (also benchmarks/compile_flags.py)."""
     import jax
 
     from armfleet.meta.train import STEP_CHUNK
@@ -53,7 +54,13 @@ def child(method: str, runs: int, pin: bool) -> dict:
         state, losses = step(state, i * STEP_CHUNK, STEP_CHUNK)
         jax.block_until_ready(losses)
         timings.append((time.perf_counter() - wall, time.process_time() - cpu))
-    return {"wall": timings[0][0] - timings[1][0], "cpu": timings[0][1] - timings[1][1]}
+    return {"wall": timings[0][0] - timings[1][0], "cpu": timings[0][1] - timings[1][1]}, state
+
+
+def child(method: str, runs: int, pin: bool) -> dict:
+    if pin:
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    return timed_compile(method, runs)[0]
 
 
 def spawn(args, pin: bool = False) -> subprocess.Popen:

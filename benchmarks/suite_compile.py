@@ -33,7 +33,7 @@ from pathlib import Path
 SHIM = r'''
 import atexit, builtins, json, os, sys, time
 
-_rec = {"compiles": [], "hits": 0, "loads": [], "events": {}, "by_fun": {}}
+_rec = {"compiles": [], "loads": [], "events": {}, "by_fun": {}}
 _miss = [None]
 _hooked = [False]
 _T0 = time.time()
@@ -50,7 +50,6 @@ def _hook():
         compiler.backend_compile_and_load
 
     def log_hit(module_name, cache_key):
-        _rec["hits"] += 1
         _rec["loads"].append([cache_key, module_name, _test()])
         return hit(module_name, cache_key)
 
@@ -143,7 +142,7 @@ def main():
     total = sum(r[3] for r in compiles)
     print(f"XLA compiles: {len(compiles)}, {total:.0f} s CPU ({total / cpu:.0%} of the suite's), "
           f"{sum(r[2] for r in compiles):.0f} s wall; loads from the persistent cache: "
-          f"{sum(p['hits'] for p in procs)}")
+          f"{sum(len(p['loads']) for p in procs)}")
     events = collections.Counter()
     for p in procs:
         events.update(p["events"])
