@@ -31,7 +31,7 @@ import jax  # noqa: E402  (after the cache settings)
 
 TINY = {"preset": "quick", "per_platform": 22, "targets": 24, "epochs": 2, "vae_steps": 200, "em_iterations": 10,
         "oracle_steps": 100, "n_test": 1, "scenarios": "a,b,c,d10,d20",
-        "methods": "ours,maml,versa,avi"}  # tests/test_reproduce.py's TINY_OPTIONS
+        "methods": "ours,maml"}  # tests/test_reproduce.py's TINY_OPTIONS
 
 
 class _Compiles(logging.Handler):

@@ -160,6 +160,12 @@ def assert_blr_reuses_ours(run: Path, logs: list | None = None, seeds: int = 2):
     assert all(len(r["per_policy_cm"]) == 1 and 0 <= r["coverage90"] <= 1 for r in blr.values())
 
 
+#: the tests that adapt the model that ships (paper-b-blr) through the installed script, in one xdist worker one
+#: after the other: they compile the same adaptation program, and on two workers at once each compiled it (11.6 s of
+#: compile CPU twice, measured with benchmarks/suite_compile.py), where the second now loads the first's
+SHIPPED_MODEL = pytest.mark.xdist_group("shipped_model")
+
+
 #: the longest tests (3 to 6 minutes each in the suite on 2 cores), started first: in collection order they came
 #: last and one of them ran alone at the end (measured: the two workers ended 140 s apart)
 LONGEST_FIRST = ("test_reproduce.py::test_tiny_preset_end_to_end_after_an_interruption_and_its_units_equal_in_this_"

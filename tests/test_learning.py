@@ -750,11 +750,11 @@ def test_normal_draws_equal_jax_random_normal():
 
     keys = jax.random.split(jax.random.PRNGKey(2), 3)
     for shape in ((1,), (6, 8), (8, 98), (98, 64), (3, 3, 1, 16), (65,)):
-        for k in keys:
-            assert np.array_equal(np.asarray(normal(k, shape)).view(np.uint32),
-                                  np.asarray(jax.random.normal(k, shape)).view(np.uint32)), shape
-        assert np.array_equal(np.asarray(jax.vmap(lambda k: normal(k, shape))(keys)).view(np.uint32),
-                              np.asarray(jax.vmap(lambda k: jax.random.normal(k, shape))(keys)).view(np.uint32))
+        want = np.stack([np.asarray(jax.random.normal(k, shape)).view(np.uint32) for k in keys])
+        for k, w in zip(keys, want):
+            assert np.array_equal(np.asarray(normal(k, shape)).view(np.uint32), w), shape
+        # under vmap, each key's draw (a vmapped jax.random.normal would be one more program per shape to compile)
+        assert np.array_equal(np.asarray(jax.vmap(lambda k: normal(k, shape))(keys)).view(np.uint32), want), shape
 
 
 def test_small_spd_solves_match_numpy(x64):

@@ -161,15 +161,18 @@ def test_tiny_reproduce_grid_through_ray_and_processes_equals_local(cluster, tmp
                        {"ray": cluster, "processes": make_executor(ExecutorConfig(name="processes", workers=2))})
 
 
+#: one compiled program per process: its random inputs drawn inside it, the others made with NumPy (drawn eagerly,
+#: each shape was one more program to compile: about 4 s of the test's compile CPU, benchmarks/suite_compile.py)
 _FLAG_PROBE = """
-import hashlib, jax, jax.numpy as jnp
-k1, k2, k3 = jax.random.split(jax.random.PRNGKey(0), 3)
-x = jax.random.normal(k1, (512, 64)); w = jax.random.normal(k2, (64, 98))
-img = jax.random.normal(k3, (8, 64, 64, 3)); f = jax.random.normal(k1, (5, 5, 3, 32))
+import hashlib, jax, jax.numpy as jnp, numpy as np
 def loss(w, f):
+    k1, k2 = jax.random.split(jax.random.PRNGKey(0))
+    x, img = jax.random.normal(k1, (512, 64)), jax.random.normal(k2, (8, 64, 64, 3))
     y = jnp.tanh(x @ w) @ w.T
     z = jax.lax.conv_general_dilated(img, f, (2, 2), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC"))
     return jnp.sum(y ** 2) + jnp.sum(jnp.tanh(z))
+w = (np.linspace(-1.0, 1.0, 64 * 98, dtype=np.float32) ** 3).reshape(64, 98)
+f = np.cos(np.arange(5 * 5 * 3 * 32, dtype=np.float32)).reshape(5, 5, 3, 32)
 out = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))(w, f)
 print(hashlib.sha256(b"".join(bytes(jax.device_get(a).data) for a in jax.tree_util.tree_leaves(out))).hexdigest())
 """

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import SHIPPED_MODEL
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -41,6 +42,7 @@ def run_in(cwd: Path, command: str) -> subprocess.CompletedProcess:
     return subprocess.run(argv, cwd=cwd, capture_output=True, text=True)
 
 
+@SHIPPED_MODEL
 def test_your_own_robot_runs_as_written(tmp_path):
     commands = section_commands("Your own robot")
     assert [shlex.split(c)[:2] for c in commands] == [

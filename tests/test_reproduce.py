@@ -18,12 +18,16 @@ from armfleet.robots import make_fleet
 ARMFLEET = str(Path(sys.executable).with_name("armfleet"))
 # the whole protocol at toy size: these tests check the pipeline's structure, resumption and files, not accuracy
 # (one novel robot per platform: 4 test robots in every scenario)
+# Its methods are the quick preset's own, ours and MAML. VERSA and AVI (sampled policies as ours', each a step
+# program of its own per number of runs) go through the same pipeline in the slow test below; in the default
+# suite they meta-train and predict in test_learning (the two cost this run about 35 of its 180 core-seconds on 2
+# cores, measured with the busy core-seconds of /proc/stat)
 TINY = ["--preset", "quick", "--per-platform", "22", "--targets", "24", "--epochs", "2", "--vae-steps", "200",
         "--em-iterations", "10", "--oracle-steps", "100", "--n-test", "1", "--scenarios", "a,b,c,d10,d20",
-        "--methods", "ours,maml,versa,avi"]  # every method: the quick preset itself runs ours and MAML
+        "--methods", "ours,maml"]
 TINY_OPTIONS = {"preset": "quick", "per_platform": 22, "targets": 24, "epochs": 2, "vae_steps": 200,
                 "em_iterations": 10, "oracle_steps": 100, "n_test": 1,
-                "scenarios": "a,b,c,d10,d20", "methods": "ours,maml,versa,avi"}  # TINY as the CLI reads it
+                "scenarios": "a,b,c,d10,d20", "methods": "ours,maml"}  # TINY as the CLI reads it
 
 
 def test_mean_ci95():
@@ -75,10 +79,18 @@ def test_tiny_preset_end_to_end_after_an_interruption_and_its_units_equal_in_thi
     # the ablation row: ours under the paper's protocol, trained in (b) beside the run's ours
     assert results["ablation"]["ours-paper"]["mean_cm"] > 0 and (out / "units" / "b" / "ours-paper").is_dir()
     assert "## Ablation" in (out / "report.md").read_text()
+    check_results(out, run, ("ours", "maml"))
+    _grid_in_this_process_equals_worker_processes(out, tmp_path / "local")
+
+
+def check_results(out: Path, run: subprocess.CompletedProcess, methods: tuple[str, ...]):
+    """A finished tiny run in ``out`` (TINY's scenarios, ``methods`` besides the baselines) and its command's
+    ``run``: results, units, figures, report and the command's output."""
+    results = json.loads((out / "results.json").read_text())
     assert results["preset"] == "quick" and results["commit"]
     assert set(results["scenarios"]) == {"a", "b", "c", "d10", "d20"}
     for scenario, result in results["scenarios"].items():
-        assert set(result["methods"]) == {"ours", "maml", "versa", "avi", "no_adapt", "oracle", "calibrated_ik"}
+        assert set(result["methods"]) == {*methods, "no_adapt", "oracle", "calibrated_ik"}
         # the engineer's reference needs no learning: 8 link scales fitted to 5 exact end positions give the
         # kinematics to well under a millimetre in the workspace (test_robots), so IK on them reaches within 5 mm
         assert result["methods"]["calibrated_ik"]["mean_cm"] < 0.5
@@ -98,16 +110,15 @@ def test_tiny_preset_end_to_end_after_an_interruption_and_its_units_equal_in_thi
                 assert res["coverage90"] is None
             if method in ("ours", "versa", "avi"):  # 20 sampled policies: a share of goals, and the motion's shape
                 assert 0 <= res["coverage90"] <= 1 and res["demo_cm"] > 0 and res["joint_rms_deg"] > 0
-    for name in ("scenario_a", "scenario_b", "scenario_c", "scenario_d10", "scenario_d20", "latents",
-                 "training_curves"):
+    figures = ["scenario_a", "scenario_b", "scenario_c", "scenario_d10", "scenario_d20", "training_curves"]
+    for name in figures + ["latents"] * ("ours" in methods):  # Fig. 7 is ours' task latents
         png = out / "figures" / f"{name}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     report = (out / "report.md").read_text()
-    assert "figures/scenario_a.png" in report and "ours" in report
+    assert "figures/scenario_a.png" in report and all(m in report for m in methods)
     assert "## Calibration of the uncertainty" in report and "smoke run" in report
     assert "run: " not in run.stdout  # progress goes to stderr, results to stdout
     assert "mean reaching error" in run.stdout
-    _grid_in_this_process_equals_worker_processes(out, tmp_path / "local")
 
 
 def _grid_in_this_process_equals_worker_processes(out: Path, local: Path):
@@ -138,3 +149,14 @@ def _grid_in_this_process_equals_worker_processes(out: Path, local: Path):
         assert results["scenarios"]["b"]["methods"][method] == cli_b[method], method
     assert (local / "models" / "b-ours" / "config.json").exists()
     assert len(results["scenarios"]["b"]["methods"]["ours"]["seeds"]["mean_cm"]) == 2
+
+
+@pytest.mark.slow
+def test_tiny_preset_runs_versa_and_avi_end_to_end(tmp_path):
+    """VERSA and AVI through the whole tiny pipeline, uninterrupted: their units, summaries (20 sampled policies
+    each, coverage, the motion's shape), figures and report (the default suite's tiny run has ours and MAML)."""
+    out = tmp_path / "run"
+    tiny = [*TINY[:TINY.index("--methods")], "--methods", "versa,avi"]
+    run = subprocess.run([ARMFLEET, "reproduce", "--out", str(out), *tiny], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr[-2000:]
+    check_results(out, run, ("versa", "avi"))

@@ -7,7 +7,7 @@ import jax
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import cli_in_process, min_jerk_demo, run_cli
+from conftest import SHIPPED_MODEL, cli_in_process, min_jerk_demo, run_cli
 
 from armfleet.robots import load, solve_ik
 from armfleet.robots.calibrate import calibrate_tool
@@ -45,6 +45,7 @@ def test_tool_calibration_recovers_a_pure_gripper_change(rng):
     assert cal.before.min() > 0.019 and cal.after.max() < 1e-9
 
 
+@SHIPPED_MODEL
 def test_adapt_follows_the_demonstrations_not_the_description(tmp_path):
     nominal, real = real_panda()
     arm = Pin(real, tmp_path / "real.urdf")

@@ -213,7 +213,8 @@ PRESETS = {
     # machine, back to back: the paper's four 127.8 / 122.0 s, ours and MAML 86.9 s, ours alone 88.1 / 83.7 s, the
     # same digits for ours each time (the grid's two workers train ours and MAML side by side; VERSA and AVI are a
     # third and fourth method program each, about 35 s). A smoke run's baseline rows, one seed of a toy training,
-    # say nothing of the methods; their code runs in the tests (test_reproduce's tiny run has all four). With the
+    # say nothing of the methods; their code runs in the tests (test_reproduce's tiny run: ours and MAML in the
+    # default suite, VERSA and AVI in its slow test; test_learning trains and adapts every method). With the
     # plain initialisation its one seed of ours in (b) stalled (8.80 cm, final loss 75; 3 of 8 seeds did); with
     # the centred one (TrainConfig.centred_init) none of 8 does (benchmarks/quick_seeds.py --variants base,plain).
     "quick": ReproduceConfig(
