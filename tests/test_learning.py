@@ -120,14 +120,26 @@ def test_adapted_decoders_beat_unadapted_ones(tiny_fleet):
     assert np.mean(chosen) <= np.max(after)
 
 
+#: the chunk test's trainings: two runs of 19 robots, meta-batch 1, 10 query trajectories (ids, config)
+CHUNK_RUNS = (np.stack([np.arange(19), np.arange(3, 22)]), TrainConfig(epochs=2, meta_batch=1, query=10))
+
+
 def test_every_method_trains_and_predicts(tiny_fleet):
+    """Every method meta-trains (two runs) and adapts and predicts from its second run. Its trainings are the
+    chunk test's (ours' and MAML's step programs are compiled once between the two tests), blr's the blr and
+    sizes tests' (ours' step and blr's calibration likewise): where each had its own, MAML's was one more step
+    program to compile (about 7 s of compile CPU, benchmarks/suite_compile.py)."""
+    from armfleet.meta.train import run_params
+
     _, _, _, data = tiny_fleet
     for method in METHODS:
         cfg = MethodConfig(method=method)
-        # the blr and sizes tests' training config (lengths aside): ours' and blr's step and blr's calibration
-        # programs are compiled once between the three tests (the others load them or find them in memory)
-        params = meta_train(cfg, TrainConfig(epochs=3, meta_batch=4, learning_rate=1e-3), data, np.arange(8),
-                            key=jax.random.PRNGKey(0))
+        if method == "blr":
+            params = meta_train(cfg, TrainConfig(epochs=3, meta_batch=4, learning_rate=1e-3), data, np.arange(8),
+                                key=jax.random.PRNGKey(0))
+        else:
+            ids, tcfg = CHUNK_RUNS
+            params = run_params(meta_train_runs(cfg, tcfg, data, ids, keys=jax.random.split(jax.random.PRNGKey(0))), 1)
         sup = Support(jnp.asarray(data.alpha[0, :5], jnp.float32), jnp.asarray(data.tau[0, :5], jnp.float32))
         states, losses = adapt_samples(params, sup, jax.random.PRNGKey(1), cfg)
         pred = predict(params, states[0], sup.alpha, cfg)
@@ -557,9 +569,10 @@ def test_padded_draws_are_jax_random_choice_bit_for_bit():
 def test_trainings_of_other_sizes_and_lengths_share_one_step_program(tiny_fleet):
     """Two trainings of ours on 12 and 20 robots, 1 and 3 epochs (a constant rate): one compiled step between
     them, where the step's shapes once held the number of training robots (one per scenario and method). The
-    training config is the every-method and blr tests' (lengths aside), whose ours step (8 robots) is then this
-    one too: in the suite's worker it is compiled once between the three tests (4.4 s of compile CPU it took
-    here with a config of its own, benchmarks/suite_compile.py), and the check does not depend on their order."""
+    training config is the blr tests' (lengths aside; the every-method test trains blr with it), whose ours step
+    (8 robots) is then this one too: in the suite's worker it is compiled once between the three tests (4.4 s of
+    compile CPU it took here with a config of its own, benchmarks/suite_compile.py), and the check does not
+    depend on their order."""
     from armfleet.meta.train import train_step_runs
 
     data = tiny_fleet[3]
@@ -659,11 +672,11 @@ def test_a_chunk_of_steps_gives_the_bits_of_one_call_per_step(tiny_fleet):
     from armfleet.meta.train import step_config, step_ids
 
     data = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), tiny_fleet[3])
-    ids = np.stack([np.arange(19), np.arange(3, 22)])
+    ids, cfg = CHUNK_RUNS
     keys = jax.random.split(jax.random.PRNGKey(4), 2)
     assert STEP_CHUNK < 38
     for method in ("ours", "maml"):
-        mcfg, cfg = MethodConfig(method=method), TrainConfig(epochs=2, meta_batch=1, query=10)
+        mcfg = MethodConfig(method=method)
         (params, opt_state), _ = make_step(mcfg, cfg, data, ids, keys=keys)
         pids, counts, draw = step_ids(cfg, data, ids)
         n_query, total = query_size(cfg, data), schedule_steps(cfg, ids.shape[1])
@@ -711,7 +724,10 @@ def test_jitted_decoders_and_encoder_give_the_eager_bits(tiny_fleet):
     for method in METHODS:
         cfg = MethodConfig(method=method)
         params = init(jax.random.PRNGKey(3), cfg)
-        states, _ = adapt_samples(params, sup, jax.random.PRNGKey(1), cfg, 4)
+        # the default 20 draws, as the every-method test's: the adaptation's programs (one per operation, run
+        # eagerly, and blr's compiled one) are compiled once between the three tests (with 4 draws here and in the
+        # next test, the two took 24 s against 11 s, measured after the every-method test in one process)
+        states, _ = adapt_samples(params, sup, jax.random.PRNGKey(1), cfg)
         eager = jax.vmap(lambda s: predict(params, s, alpha, cfg))(states)
         assert np.array_equal(predict_many(params, states, alpha, cfg), np.asarray(eager)), method
         if "encoder" in params:
@@ -736,9 +752,9 @@ def test_a_compiled_adaptation_is_the_operation_by_operation_one_to_float_roundi
     for method in compiled:
         cfg = MethodConfig(method=method)
         params = init(jax.random.PRNGKey(3), cfg)
-        got = adapt_policies(params, sup, jax.random.PRNGKey(1), cfg, 4)
-        want = _adapt_policies(params, sup, jax.random.PRNGKey(1), cfg, 4)
-        assert [np.shape(g) for g in got] == [(1, 938), (1,), (4, 938)]
+        got = adapt_policies(params, sup, jax.random.PRNGKey(1), cfg, 20)  # the default draws (the test above)
+        want = _adapt_policies(params, sup, jax.random.PRNGKey(1), cfg, 20)
+        assert [np.shape(g) for g in got] == [(1, 938), (1,), (20, 938)]
         for g, w in zip(got, want):
             np.testing.assert_allclose(np.asarray(g), np.asarray(w), rtol=1e-5, atol=1e-5)
 
