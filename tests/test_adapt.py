@@ -1,8 +1,6 @@
 """A user's own robot: URDF import, adaptation from 5 demonstrations, checked trajectories, MuJoCo playback."""
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +11,6 @@ from conftest import cli_in_process, min_jerk_demo
 from armfleet.errors import ConfigError, FileFormatError, NonFiniteError, ShapeError, UnitsError
 from armfleet.robots import load
 
-ARMFLEET = str(Path(sys.executable).with_name("armfleet"))
 PANDA_HOME = load("panda").home
 
 
@@ -119,9 +116,10 @@ def test_end_to_end_adapt_and_act(trained_model, my_robot, tmp_path, rng):
     demo_goals = my_goals(rng, 5)
     demos = np.stack([min_jerk_demo(home, arm.ik(g, home)) for g in demo_goals])
     np.savez(tmp_path / "demos.npz", joints=demos, end_positions=np.stack([arm.fk(d[-1]) for d in demos]))
-    run = subprocess.run([ARMFLEET, "adapt", "--model", trained_model / "ours", "--robot", my_robot / "robot.json",
-                          "--demos", tmp_path / "demos.npz", "--out", tmp_path / "adapted"], capture_output=True,
-                         text=True)
+    # the CLI-trained model through the commands' main in this process, which has its adaptation's programs from
+    # test_act's fixture (the installed script runs adapt, act and simulate in test_readme and test_wrong_description)
+    run = cli_in_process("adapt", "--model", trained_model / "ours", "--robot", my_robot / "robot.json", "--demos",
+                         tmp_path / "demos.npz", "--out", tmp_path / "adapted")
     assert run.returncode == 0, run.stderr[-2000:]
     summary = json.loads((tmp_path / "adapted" / "summary.json").read_text())
     assert len(summary["per_demo"]) == 5 and summary["end_spread_m"] > 0  # 20 samples of z differ
@@ -130,9 +128,8 @@ def test_end_to_end_adapt_and_act(trained_model, my_robot, tmp_path, rng):
     # --max-error-cm 50: this test measures the reach itself (with pinocchio), so act must write every goal;
     # --no-refine: the adapted policy's own commands (act's end refinement, tested in test_act, would bend every
     # end onto its goal whatever the adaptation did)
-    act = subprocess.run([ARMFLEET, "act", "--policy", tmp_path / "adapted", "--goals", tmp_path / "goals.csv",
-                          "--out", tmp_path / "traj.npz", "--max-error-cm", "50", "--no-refine"],
-                         capture_output=True, text=True)
+    act = cli_in_process("act", "--policy", tmp_path / "adapted", "--goals", tmp_path / "goals.csv", "--out",
+                         tmp_path / "traj.npz", "--max-error-cm", "50", "--no-refine")
     assert act.returncode == 0, act.stderr[-2000:]
     with np.load(tmp_path / "traj.npz") as npz:
         joints = npz["joints"]
@@ -155,8 +152,8 @@ def test_end_to_end_adapt_and_act(trained_model, my_robot, tmp_path, rng):
     assert error.mean() < 0.06, (error.mean(), no_adapt.mean())
     assert error.mean() < no_adapt.mean() / 3, (error.mean(), no_adapt.mean())
     # MuJoCo plays all 20; the video holds the first few (rendering is what costs time here)
-    sim = subprocess.run([ARMFLEET, "simulate", "--robot", my_robot / "robot.json", "--trajectory",
-                          tmp_path / "traj.npz", "--video", tmp_path / "play.gif"], capture_output=True, text=True)
+    sim = cli_in_process("simulate", "--robot", my_robot / "robot.json", "--trajectory", tmp_path / "traj.npz",
+                         "--video", tmp_path / "play.gif")
     assert sim.returncode == 0, sim.stderr[-2000:]
     assert (tmp_path / "play.gif").read_bytes()[:3] == b"GIF" and (tmp_path / "play.png").exists()
     finals = np.array([[float(v) for v in line.split("[")[1].split("]")[0].split(",")]
@@ -165,8 +162,8 @@ def test_end_to_end_adapt_and_act(trained_model, my_robot, tmp_path, rng):
 
 
 #: the refusals, messages and files of robots import, adapt and act, checked through the CLI's main in this process
-#: (conftest.cli_in_process); a user's flow (adapt, act, simulate) goes through the installed script in
-#: test_end_to_end_adapt_and_act, and in test_wrong_description and test_readme
+#: (conftest.cli_in_process), as test_end_to_end_adapt_and_act's flow is; a user's flow (adapt, act, simulate) goes
+#: through the installed script in test_wrong_description and test_readme
 _main = cli_in_process
 
 
