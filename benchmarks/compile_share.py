@@ -30,7 +30,7 @@ os.environ["XLA_FLAGS"] = WORKER_ENV["XLA_FLAGS"]
 import jax  # noqa: E402  (after the cache settings)
 
 TINY = {"preset": "quick", "per_platform": 22, "targets": 24, "epochs": 2, "vae_steps": 200, "em_iterations": 10,
-        "oracle_steps": 100, "n_test": 1, "scenarios": "a,b,c,d10,d20",
+        "oracle_steps": 100, "n_test": 1, "scenarios": "a,b,c,d20",
         "methods": "ours,maml"}  # tests/test_reproduce.py's TINY_OPTIONS
 
 

@@ -18,16 +18,17 @@ from armfleet.robots import make_fleet
 ARMFLEET = str(Path(sys.executable).with_name("armfleet"))
 # the whole protocol at toy size: these tests check the pipeline's structure, resumption and files, not accuracy
 # (one novel robot per platform: 4 test robots in every scenario)
-# Its methods are the quick preset's own, ours and MAML. VERSA and AVI (sampled policies as ours', each a step
-# program of its own per number of runs) go through the same pipeline in the slow test below; in the default
-# suite they meta-train and predict in test_learning (the two cost this run about 35 of its 180 core-seconds on 2
-# cores, measured with the busy core-seconds of /proc/stat)
+# Its scenarios and methods are the quick preset's own: a, b, c, d20 and ours, MAML. VERSA and AVI (sampled
+# policies as ours', each a step program of its own per number of runs) and scenario d10 go through the same
+# pipeline in the slow test below; in the default suite VERSA and AVI meta-train and predict in test_learning, and
+# d10's split is test_scenarios_never_train_on_test_robots' (VERSA and AVI cost this run about 35 of its 180
+# core-seconds on 2 cores, measured with the busy core-seconds of /proc/stat)
 TINY = ["--preset", "quick", "--per-platform", "22", "--targets", "24", "--epochs", "2", "--vae-steps", "200",
-        "--em-iterations", "10", "--oracle-steps", "100", "--n-test", "1", "--scenarios", "a,b,c,d10,d20",
+        "--em-iterations", "10", "--oracle-steps", "100", "--n-test", "1", "--scenarios", "a,b,c,d20",
         "--methods", "ours,maml"]
 TINY_OPTIONS = {"preset": "quick", "per_platform": 22, "targets": 24, "epochs": 2, "vae_steps": 200,
                 "em_iterations": 10, "oracle_steps": 100, "n_test": 1,
-                "scenarios": "a,b,c,d10,d20", "methods": "ours,maml"}  # TINY as the CLI reads it
+                "scenarios": "a,b,c,d20", "methods": "ours,maml"}  # TINY as the CLI reads it
 
 
 def test_mean_ci95():
@@ -79,16 +80,16 @@ def test_tiny_preset_end_to_end_after_an_interruption_and_its_units_equal_in_thi
     # the ablation row: ours under the paper's protocol, trained in (b) beside the run's ours
     assert results["ablation"]["ours-paper"]["mean_cm"] > 0 and (out / "units" / "b" / "ours-paper").is_dir()
     assert "## Ablation" in (out / "report.md").read_text()
-    check_results(out, run, ("ours", "maml"))
+    check_results(out, run, ("ours", "maml"), ("a", "b", "c", "d20"))
     _grid_in_this_process_equals_worker_processes(out, tmp_path / "local")
 
 
-def check_results(out: Path, run: subprocess.CompletedProcess, methods: tuple[str, ...]):
-    """A finished tiny run in ``out`` (TINY's scenarios, ``methods`` besides the baselines) and its command's
-    ``run``: results, units, figures, report and the command's output."""
+def check_results(out: Path, run: subprocess.CompletedProcess, methods: tuple[str, ...], scenarios: tuple[str, ...]):
+    """A finished tiny run in ``out`` (``scenarios``, ``methods`` besides the baselines) and its command's ``run``:
+    results, units, figures, report and the command's output."""
     results = json.loads((out / "results.json").read_text())
     assert results["preset"] == "quick" and results["commit"]
-    assert set(results["scenarios"]) == {"a", "b", "c", "d10", "d20"}
+    assert set(results["scenarios"]) == set(scenarios)
     for scenario, result in results["scenarios"].items():
         assert set(result["methods"]) == {*methods, "no_adapt", "oracle", "calibrated_ik"}
         # the engineer's reference needs no learning: 8 link scales fitted to 5 exact end positions give the
@@ -110,7 +111,7 @@ def check_results(out: Path, run: subprocess.CompletedProcess, methods: tuple[st
                 assert res["coverage90"] is None
             if method in ("ours", "versa", "avi"):  # 20 sampled policies: a share of goals, and the motion's shape
                 assert 0 <= res["coverage90"] <= 1 and res["demo_cm"] > 0 and res["joint_rms_deg"] > 0
-    figures = ["scenario_a", "scenario_b", "scenario_c", "scenario_d10", "scenario_d20", "training_curves"]
+    figures = [f"scenario_{name}" for name in scenarios] + ["training_curves"]
     for name in figures + ["latents"] * ("ours" in methods):  # Fig. 7 is ours' task latents
         png = out / "figures" / f"{name}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -153,10 +154,12 @@ def _grid_in_this_process_equals_worker_processes(out: Path, local: Path):
 
 @pytest.mark.slow
 def test_tiny_preset_runs_versa_and_avi_end_to_end(tmp_path):
-    """VERSA and AVI through the whole tiny pipeline, uninterrupted: their units, summaries (20 sampled policies
-    each, coverage, the motion's shape), figures and report (the default suite's tiny run has ours and MAML)."""
+    """VERSA and AVI through the whole tiny pipeline in all five scenarios (d10 besides the quick preset's),
+    uninterrupted: their units, summaries (20 sampled policies each, coverage, the motion's shape), figures and
+    report (the default suite's tiny run has ours and MAML in the quick preset's four)."""
     out = tmp_path / "run"
-    tiny = [*TINY[:TINY.index("--methods")], "--methods", "versa,avi"]
+    scenarios = ("a", "b", "c", "d10", "d20")
+    tiny = [*TINY[:TINY.index("--scenarios")], "--scenarios", ",".join(scenarios), "--methods", "versa,avi"]
     run = subprocess.run([ARMFLEET, "reproduce", "--out", str(out), *tiny], capture_output=True, text=True)
     assert run.returncode == 0, run.stderr[-2000:]
-    check_results(out, run, ("versa", "avi"))
+    check_results(out, run, ("versa", "avi"), scenarios)
