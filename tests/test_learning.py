@@ -12,7 +12,7 @@ from armfleet.checkpoint import load_checkpoint, save_checkpoint
 from armfleet.data import GenerateConfig, TargetConfig, generate
 from armfleet.errors import ConfigError, FileFormatError
 from armfleet.meta import METHODS, MethodConfig, Support, TrainConfig, adapt_samples, init, meta_train, meta_train_runs
-from armfleet.meta import OracleConfig, best_sample, predict, task_loss, train_oracle
+from armfleet.meta import OracleConfig, best_sample, predict, run_params, task_loss, train_oracle
 from armfleet.models import N_PARAMS, decode, init_decoder, train_vae, trajectory_loss
 from armfleet.policy import PolicyConfig, init_policy, train_em
 from armfleet.policy.reference import reference_data
@@ -129,8 +129,6 @@ def test_every_method_trains_and_predicts(tiny_fleet):
     chunk test's (ours' and MAML's step programs are compiled once between the two tests), blr's the blr and
     sizes tests' (ours' step and blr's calibration likewise): where each had its own, MAML's was one more step
     program to compile (about 7 s of compile CPU, benchmarks/suite_compile.py)."""
-    from armfleet.meta.train import run_params
-
     _, _, _, data = tiny_fleet
     for method in METHODS:
         cfg = MethodConfig(method=method)
