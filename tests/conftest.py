@@ -12,8 +12,13 @@ from pathlib import Path
 # compilation of its programs (measured: a tiny two-scenario `reproduce` took 121 s cold, 35 s with the cache
 # warm); the programs and their results are the same either way. Set before JAX is imported; a fresh directory
 # per session, so no test depends on an earlier session's cache.
-_OWN_CACHE = tempfile.mkdtemp(prefix="armfleet-test-xla-")  # unused where the variable is set (xdist workers)
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", _OWN_CACHE)
+# Made only where the variable is not set. The processes that inherit it (the xdist workers, and the worker processes
+# of test_executors' and test_ray's executors, which import this module with the tests' functions they run) made a
+# directory of their own as well, and the executors' workers left theirs in the system's temporary directory (8 from
+# those two files in one run; hundreds in /tmp after a day of runs).
+_OWN_CACHE = None  # the controller's, removed with the session; None where the variable was set
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    _OWN_CACHE = os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="armfleet-test-xla-")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", "-1")  # the mode the CLI uses (cli/main.py, trim_cache)
@@ -42,12 +47,14 @@ os.environ.setdefault("XLA_FLAGS", WORKER_ENV["XLA_FLAGS"])
 import numpy as np  # noqa: E402  (after the cache settings, which must precede JAX)
 import pytest  # noqa: E402
 
-from armfleet.data import GenerateConfig, TargetConfig, generate  # noqa: E402
-
 
 @pytest.fixture(scope="session")
 def small_dataset():
     """10 variants per platform x 100 shared targets (the dataset tests' fleet)."""
+    # imported here, not with the module: pytest-xdist's controller imports this module and runs no test, and
+    # armfleet.data imports JAX (the module's import took 3.6 s with it, 0.8 s without, python -X importtime)
+    from armfleet.data import GenerateConfig, TargetConfig, generate
+
     return generate(GenerateConfig(per_platform=10, seed=3, targets=TargetConfig(count=100)))
 
 
@@ -199,6 +206,7 @@ def pytest_collection_modifyitems(config, items):
 def pytest_unconfigure(config):
     """The session's compilation cache and bytecode go with the session (the controller's, which xdist workers
     share, are removed after they have finished)."""
-    shutil.rmtree(_OWN_CACHE, ignore_errors=True)
+    if _OWN_CACHE is not None:
+        shutil.rmtree(_OWN_CACHE, ignore_errors=True)
     if _OWN_PYCACHE is not None:
         shutil.rmtree(_OWN_PYCACHE, ignore_errors=True)

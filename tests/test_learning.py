@@ -810,6 +810,11 @@ def test_epochs_for_meets_min_steps_and_max_steps_wins():
         TrainConfig(min_steps=0)
 
 
+#: the two tests of blr_task_space compile one program (40 iterations, 5.1-5.4 s of compile CPU): in one xdist worker,
+#: one after the other, the second loads it; on two workers at once each compiled it (benchmarks/suite_compile.py)
+TASK_SPACE = pytest.mark.xdist_group("blr_task_space")
+
+
 def _task_space_case(noise_m=0.0, m=200):
     """A decoder whose last waypoint's outputs are perturbed from a 'true' one (the prior is off), and workspace
     goals that the true decoder reaches on the Panda's description, optionally with Gaussian noise (m)."""
@@ -844,6 +849,7 @@ def _task_space_objective(w_last, prior, g, log_noise, nominal, workspace, noise
     return 0.5 * quad + 0.5 * jnp.sum((workspace.goals - reach) ** 2) / noise**2
 
 
+@TASK_SPACE
 def test_blr_task_space_step_is_the_posterior_mode_and_reaches_the_workspace(x64):
     """blr_task_space's damped Gauss-Newton result is a stationary point of the negative log posterior written out
     independently (its gradient, by jax.grad, is below 1e-5 of the prior's after 40 steps), it reaches the
@@ -870,6 +876,7 @@ def test_blr_task_space_step_is_the_posterior_mode_and_reaches_the_workspace(x64
     np.testing.assert_allclose(lam, lam.T, atol=1e-6 * float(jnp.abs(lam).max()))
 
 
+@TASK_SPACE
 def test_blr_task_space_noise_estimate_finds_the_goals_noise(x64):
     """Where the workspace goals carry Gaussian noise of 2 mm per coordinate, the step's leftover variance
     s_hat^2 (the part of blr's predictive region its draws do not carry) estimates it: within 15% of (2 mm)^2
