@@ -190,9 +190,13 @@ def pytest_collection_modifyitems(config, items):
     """Under pytest-xdist (``-n 2 --dist loadgroup``), every test of a :data:`SHARED_FIXTURES` fixture runs in one
     worker, so that the fixture is built once. (Grouping the pipeline tests of test_ray and test_reproduce
     in the other worker as well was slower, measured: 611 s against 521 s.) The :data:`LONGEST_FIRST` tests go to
-    the front (none of them uses a module-scoped fixture, so no module's fixtures are built twice), then the
-    groups in that order, so that no long group starts last (measured: 521 s against 562 s with the trained
-    model's in collection order in this venv, but 552 against 558 s in .ci/run's fresh one: inside the noise)."""
+    the front of the collection (none of them uses a module-scoped fixture, so no module's fixtures are built
+    twice), then the groups in that order (measured: 521 s against 562 s with the trained model's in collection
+    order in this venv, but 552 against 558 s in .ci/run's fresh one: inside the noise). What xdist makes of the
+    order: ``--dist loadgroup`` sends whole groups and, by its default ``--loadscope-reorder``, the groups with the
+    most tests first, so each worker starts with a shared fixture's group, and the tests of no group follow in this
+    order, the LONGEST_FIRST ones first (the timeline of one run: the tiny fleet's and the trained model's groups
+    from 0 s, the tiny picking and reproduce runs from 148 and 215 s in the worker that finished the fleet's)."""
     group = {}  # item -> the index in SHARED_FIXTURES of its group; len(SHARED_FIXTURES) for none
     for item in items:
         used = getattr(item, "fixturenames", ())
