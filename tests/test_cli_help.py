@@ -111,3 +111,14 @@ def test_reproduce_ablation_option_none_all_or_a_list():
     assert ablation("none") == () and ablation("") == ()
     assert ablation("all") == tuple(VARIANTS)
     assert ablation("ours-paper, ours-cosine") == ("ours-paper", "ours-cosine")
+
+
+def test_a_reader_that_leaves_ends_the_command_quietly():
+    """``armfleet --help | head -1`` where head is gone before the help is written (here the reading end is closed
+    at once, while the command is still importing): no traceback, nothing on stderr, and 141 (128 + SIGPIPE, what
+    a shell reports for a writer its broken pipe stopped). The script's own process: the case lives in its stdout's
+    file descriptor."""
+    proc = subprocess.Popen([ARMFLEET, "--help"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait() == 141 and err == "", err[-2000:]

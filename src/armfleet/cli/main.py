@@ -159,7 +159,22 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("error: interrupted; finished work is kept and a rerun resumes where it can", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader of stdout left (`armfleet --help | head -1`): end quietly, as a pipe expects
+        _detach_stdout()
+        return 141  # 128 + SIGPIPE: what a shell reports for a writer the broken pipe stopped
     return 0
+
+
+def _detach_stdout() -> None:
+    """Point the process's stdout at /dev/null, so that Python's flush of it at exit does not fail a second time and
+    print a traceback. Nothing to do where stdout is no file (a test's in-memory stream)."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, fd)
+    os.close(devnull)
 
 
 if __name__ == "__main__":
