@@ -122,3 +122,13 @@ def test_a_reader_that_leaves_ends_the_command_quietly():
     proc.stdout.close()
     err = proc.stderr.read().decode()
     assert proc.wait() == 141 and err == "", err[-2000:]
+
+
+def test_a_broken_pipe_that_is_not_stdout_still_fails():
+    """Only a closed stdout ends quietly: a BrokenPipeError from elsewhere (a worker process's pipe), with stdout a
+    live pipe, is a failure, exit 1 with its traceback."""
+    code = ("import sys\nfrom armfleet.cli import adapt\nfrom armfleet.cli.main import main\n"
+            "def broken(self):\n    raise BrokenPipeError('a worker process pipe')\n"
+            "adapt.Models.run = broken\nsys.exit(main(['models']))")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert run.returncode == 1 and "BrokenPipeError: a worker process pipe" in run.stderr, run.stderr[-2000:]

@@ -160,18 +160,37 @@ def main(argv: list[str] | None = None) -> int:
         print("error: interrupted; finished work is kept and a rerun resumes where it can", file=sys.stderr)
         return 130
     except BrokenPipeError:  # the reader of stdout left (`armfleet --help | head -1`): end quietly, as a pipe expects
-        _detach_stdout()
+        fd = _stdout_fd()
+        if fd is None or not _reader_gone(fd):  # another pipe broke (a worker process's): a failure, raised
+            raise
+        _detach(fd)
         return 141  # 128 + SIGPIPE: what a shell reports for a writer the broken pipe stopped
     return 0
 
 
-def _detach_stdout() -> None:
-    """Point the process's stdout at /dev/null, so that Python's flush of it at exit does not fail a second time and
-    print a traceback. Nothing to do where stdout is no file (a test's in-memory stream)."""
+def _stdout_fd() -> int | None:
+    """The file descriptor under ``sys.stdout``; None where it is no file (a test's in-memory stream)."""
     try:
-        fd = sys.stdout.fileno()
+        return sys.stdout.fileno()
     except (AttributeError, OSError, ValueError):
-        return
+        return None
+
+
+def _reader_gone(fd: int) -> bool:
+    """Whether ``fd`` is a pipe whose reading end is closed: poll reports an error on its writing end (a file or a
+    terminal reports none)."""
+    import select
+
+    if not hasattr(select, "poll"):
+        return False
+    poller = select.poll()
+    poller.register(fd, select.POLLOUT)
+    return any(events & (select.POLLERR | select.POLLHUP) for _, events in poller.poll(0))
+
+
+def _detach(fd: int) -> None:
+    """Point ``fd`` (stdout's) at /dev/null, so that Python's flush of stdout at exit does not fail a second time and
+    print a traceback."""
     devnull = os.open(os.devnull, os.O_WRONLY)
     os.dup2(devnull, fd)
     os.close(devnull)
