@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import select
 import sys
 from pathlib import Path
 
@@ -179,8 +180,6 @@ def _stdout_fd() -> int | None:
 def _reader_gone(fd: int) -> bool:
     """Whether ``fd`` is a pipe whose reading end is closed: poll reports an error on its writing end (a file or a
     terminal reports none)."""
-    import select
-
     if not hasattr(select, "poll"):
         return False
     poller = select.poll()
