@@ -23,12 +23,17 @@ ARMFLEET = str(Path(sys.executable).with_name("armfleet"))
 # pipeline in the slow test below; in the default suite VERSA and AVI meta-train and predict in test_learning, and
 # d10's split is test_scenarios_never_train_on_test_robots' (VERSA and AVI cost this run about 35 of its 180
 # core-seconds on 2 cores, measured with the busy core-seconds of /proc/stat)
-TINY = ["--preset", "quick", "--per-platform", "22", "--targets", "24", "--epochs", "2", "--vae-steps", "200",
-        "--em-iterations", "10", "--oracle-steps", "100", "--n-test", "1", "--scenarios", "a,b,c,d20",
-        "--methods", "ours,maml"]
 TINY_OPTIONS = {"preset": "quick", "per_platform": 22, "targets": 24, "epochs": 2, "vae_steps": 200,
                 "em_iterations": 10, "oracle_steps": 100, "n_test": 1,
-                "scenarios": "a,b,c,d20", "methods": "ours,maml"}  # TINY as the CLI reads it
+                "scenarios": "a,b,c,d20", "methods": "ours,maml"}  # as the CLI reads them (Reproduce's fields)
+
+
+def cli_options(options: dict) -> list[str]:
+    """``{"per_platform": 22}`` -> ``["--per-platform", "22"]``: Reproduce's fields as the command line gives them."""
+    return [a for name, value in options.items() for a in (f"--{name.replace('_', '-')}", str(value))]
+
+
+TINY = cli_options(TINY_OPTIONS)
 
 
 def test_mean_ci95():
@@ -159,7 +164,7 @@ def test_tiny_preset_runs_versa_and_avi_end_to_end(tmp_path):
     report (the default suite's tiny run has ours and MAML in the quick preset's four)."""
     out = tmp_path / "run"
     scenarios = ("a", "b", "c", "d10", "d20")
-    tiny = [*TINY[:TINY.index("--scenarios")], "--scenarios", ",".join(scenarios), "--methods", "versa,avi"]
+    tiny = cli_options({**TINY_OPTIONS, "scenarios": ",".join(scenarios), "methods": "versa,avi"})
     run = subprocess.run([ARMFLEET, "reproduce", "--out", str(out), *tiny], capture_output=True, text=True)
     assert run.returncode == 0, run.stderr[-2000:]
     check_results(out, run, ("versa", "avi"), scenarios)
